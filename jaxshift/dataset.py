@@ -153,22 +153,25 @@ def write_dataset(
         handle.attrs["class_names"] = json.dumps(list(info.class_names))
         handle.attrs["source"] = info.source
         empty = np.zeros((0,) + shape_tail + (3,), np.float32)
-        handle["joints"] = np.concatenate([s.joints for s in sequences]) if sequences else empty
-        handle["mask"] = np.concatenate([s.mask for s in sequences]) if sequences else empty[..., 0].astype(bool)
-        handle["frame_time"] = (
-            np.concatenate([s.frame_time for s in sequences]) if sequences else np.zeros(0, np.float64)
-        )
-        handle["offsets"] = offsets
-        handle.create_dataset("sample_id", data=ids, dtype=_STR)
-        handle["label"] = np.array([s.label for s in sequences], dtype=np.int64)
+
+        def put(where: h5py.Group, name: str, data: object, dtype: object = None) -> None:
+            # No modification times in the object headers: the same data gives the same bytes.
+            where.create_dataset(name, data=data, dtype=dtype, track_times=False)
+
+        put(handle, "joints", np.concatenate([s.joints for s in sequences]) if sequences else empty)
+        put(handle, "mask", np.concatenate([s.mask for s in sequences]) if sequences else empty[..., 0].astype(bool))
+        put(handle, "frame_time", np.concatenate([s.frame_time for s in sequences]) if sequences else np.zeros(0))
+        put(handle, "offsets", offsets)
+        put(handle, "sample_id", ids, _STR)
+        put(handle, "label", np.array([s.label for s in sequences], dtype=np.int64))
         for name in META_FIELDS:
-            handle[name] = np.array([getattr(s, name) for s in sequences], dtype=np.int64)
-        handle.create_dataset("source_file", data=[s.source_file for s in sequences], dtype=_STR)
+            put(handle, name, np.array([getattr(s, name) for s in sequences], dtype=np.int64))
+        put(handle, "source_file", [s.source_file for s in sequences], _STR)
         group = handle.create_group("splits")
         for name, values in (splits or {}).items():
             if len(values) != len(sequences):
                 raise DatasetError(f"{path}: split '{name}' has {len(values)} entries for {len(sequences)} samples")
-            group.create_dataset(name, data=list(values), dtype=_STR)
+            put(group, name, list(values), _STR)
     partial.replace(path)
     return path
 
