@@ -1,0 +1,160 @@
+"""What every reader shares: the error type, the lazy result of a batch read, and small parse helpers.
+
+A reader turns one source format into ``jaxshift.dataset.Sequence`` objects. Single-file functions
+raise ``ReadError``; batch readers (``READERS``) catch it per file, record ``(file, message)`` in
+``SourceData.failures`` and go on, so one bad file never costs the others.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+import numpy as np
+
+from jaxshift.dataset import DatasetError, DatasetInfo, Sequence
+
+
+class ReadError(ValueError):
+    """A source file that cannot be read; the message names the file, the line or frame, and what was expected."""
+
+    def __init__(self, path: str | Path, where: str, message: str) -> None:
+        self.path = str(path)
+        self.where = where
+        location = f"{self.path}: {where}" if where else self.path
+        super().__init__(f"{location}: {message}")
+
+
+@dataclass(frozen=True)
+class SourceData:
+    """The result of reading a whole source.
+
+    info: layout, person count and class names every sequence follows.
+    sequences: lazy; files are read one by one as it is iterated, so large sets stream.
+    failures: (file, message) for every file that was skipped; filled in while ``sequences`` runs.
+    """
+
+    info: DatasetInfo
+    sequences: Iterator[Sequence]
+    failures: list[tuple[str, str]] = field(default_factory=list)
+
+
+def collect(
+    items: Iterable[Path],
+    read_one: Callable[[Path], Sequence | None],
+    failures: list[tuple[str, str]],
+) -> Iterator[Sequence]:
+    """Yield ``read_one(item)`` for each item; a ReadError (or a Sequence the schema rejects) is recorded in
+    ``failures`` and the item skipped. ``read_one`` may return None for an item it skips on purpose."""
+    for item in items:
+        try:
+            sequence = read_one(item)
+        except ReadError as error:
+            failures.append((str(item), str(error)))
+            continue
+        except DatasetError as error:
+            failures.append((str(item), f"{item}: {error}"))
+            continue
+        if sequence is not None:
+            yield sequence
+
+
+def load_json(path: Path) -> Any:
+    """Parse a JSON file; bad UTF-8 or syntax is a ReadError naming the line and column."""
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ReadError(path, f"byte {error.start}", "expected UTF-8 text") from None
+    except OSError as error:
+        raise ReadError(path, "", f"cannot read the file ({error.strerror or error})") from None
+    if not text.strip():
+        raise ReadError(path, "line 1", "the file is empty; expected a JSON document")
+    try:
+        # NaN/Infinity are not JSON; refusing them here keeps non-finite values out of the coordinates.
+        return json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as error:
+        raise ReadError(path, f"line {error.lineno} column {error.colno}", f"invalid JSON ({error.msg})") from None
+    except _ConstantError as error:
+        raise ReadError(path, "", f"'{error.args[0]}' is not a number JSON allows; expected finite numbers") from None
+    except RecursionError:
+        raise ReadError(path, "", "JSON nested too deeply") from None
+
+
+class _ConstantError(ValueError):
+    pass
+
+
+def _reject_constant(name: str) -> float:
+    raise _ConstantError(name)
+
+
+def number_array(value: Any, path: Path, where: str, what: str) -> np.ndarray:
+    """A flat list (or nested lists) of JSON numbers as float64; anything else is a ReadError."""
+    if not isinstance(value, list):
+        raise ReadError(path, where, f"{what}: expected a list of numbers, got {type(value).__name__}")
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ReadError(path, where, f"{what}: expected numbers only (a rectangular list)") from None
+    if array.dtype != np.float64 or any(isinstance(item, (bool, str)) for item in _flat(value)):
+        raise ReadError(path, where, f"{what}: expected numbers only")
+    if not np.all(np.isfinite(array)):
+        raise ReadError(path, where, f"{what}: expected finite numbers, found NaN or infinity")
+    return array
+
+
+def _flat(value: Any) -> Iterator[Any]:
+    if isinstance(value, list):
+        for item in value:
+            yield from _flat(item)
+    else:
+        yield value
+
+
+def parse_float(token: str, path: Path, where: str, what: str) -> float:
+    """One finite float from a text token."""
+    try:
+        number = float(token)
+    except ValueError:
+        raise ReadError(path, where, f"{what}: expected a number, got {token[:40]!r}") from None
+    if not math.isfinite(number):
+        raise ReadError(path, where, f"{what}: expected a finite number, got {token[:40]!r}")
+    return number
+
+
+def parse_int(token: str, path: Path, where: str, what: str, *, minimum: int | None = None) -> int:
+    """One integer from a text token, optionally at least ``minimum``."""
+    try:
+        number = int(token)
+    except ValueError:
+        raise ReadError(path, where, f"{what}: expected an integer, got {token[:40]!r}") from None
+    if minimum is not None and number < minimum:
+        raise ReadError(path, where, f"{what}: expected an integer >= {minimum}, got {number}")
+    return number
+
+
+def read_class_names(path: str | Path) -> tuple[str, ...]:
+    """Class names from a label map: one name per line, line k = class k (blank lines are an error)."""
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as error:
+        raise ReadError(path, "", f"cannot read the label map ({error})") from None
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise ReadError(path, "line 1", "the label map is empty; expected one class name per line")
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            raise ReadError(path, f"line {number}", "blank line; expected one class name per line")
+    return tuple(line.strip() for line in lines)
+
+
+def require_dir(path: str | Path, what: str) -> Path:
+    path = Path(path)
+    if not path.is_dir():
+        raise ReadError(path, "", f"expected a directory of {what}")
+    return path
