@@ -34,12 +34,16 @@ class SourceData:
 
     info: layout, person count and class names every sequence follows.
     sequences: lazy; files are read one by one as it is iterated, so large sets stream.
-    failures: (file, message) for every file that was skipped; filled in while ``sequences`` runs.
+    failures: (file, message) for every bad file that was skipped; filled in while ``sequences`` runs.
+    skipped: (file, reason) for every file left out on purpose (e.g. an official missing-skeleton list).
+    splits: split name -> {sample_id: subset} when the source itself defines splits (PYSKL pickles).
     """
 
     info: DatasetInfo
     sequences: Iterator[Sequence]
     failures: list[tuple[str, str]] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+    splits: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 def collect(
