@@ -1,0 +1,274 @@
+"""Training input pipeline: group datasets in memory, seeded shuffled batches, background prefetch.
+
+A group dataset (``jaxshift/dataset.py`` schema, built by ``data_tools.build``) has one frame count T
+for every sample, joints in the body frame and complete skeletons. The loader reads one split's subset
+into a dense array ``x: (N, M, T, V, C)`` float32 (the model's input layout) and checks the promise:
+
+* an absent person (every joint of every frame NaN, mask False) becomes zeros, as the original
+  Shift-GCN feeds zero-filled persons (reference section 10.15: no masking of absent persons);
+* any other NaN, a missing joint of a present person, unequal T, or a label outside the class list
+  is a :class:`DataError` naming the file, the sample and, where it applies, the frame/person/joint.
+
+Batches: the order of epoch ``e`` is a permutation drawn from ``(seed, e)`` alone, so a resumed run
+sees exactly the batches an uninterrupted one would. ``drop_last`` drops the final partial training
+batch like the reference's ``DataLoader(drop_last=True)``; evaluation batches are padded to a full
+batch instead (so one compiled step serves them all) with a ``valid`` mask marking the real samples.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from jaxshift.dataset import Dataset, DatasetError, DatasetInfo, open_dataset
+
+BUILD_HINT = "build the dataset with data_tools.build (python -m data_tools.build CONFIG.yaml)"
+
+
+class DataError(DatasetError):
+    """A dataset that cannot be trained on as it is; the message names the file and sample."""
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the training data is and how it is batched.
+
+    path: group dataset file (e.g. data/hrc_body.h5); split: the ``splits/<name>`` to use; the
+    train/val subsets are that split's values for training and for validation.
+    prefetch: batches prepared ahead of the train step on a background thread (0 = none).
+    """
+
+    path: str
+    split: str = "subjects"
+    train_subset: str = "train"
+    val_subset: str = "val"
+    batch_size: int = 64
+    val_batch_size: int = 64
+    drop_last: bool = True
+    prefetch: int = 2
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1 or self.val_batch_size < 1:
+            raise ValueError(f"batch sizes must be >= 1, got batch_size={self.batch_size}, "
+                             f"val_batch_size={self.val_batch_size}")
+        if self.prefetch < 0:
+            raise ValueError(f"prefetch must be >= 0, got {self.prefetch}")
+
+
+@dataclass(frozen=True)
+class ArraySubset:
+    """One subset of a split, dense and ready for the model.
+
+    x: (N, M, T, V, C) float32, absent persons zeroed. labels: (N,) int32. sample_ids: (N,) str.
+    """
+
+    name: str
+    x: np.ndarray
+    labels: np.ndarray
+    sample_ids: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.labels.shape[0])
+
+
+@dataclass(frozen=True)
+class Batch:
+    """x: (B, M, T, V, C) float32; labels: (B,) int32; valid: (B,) bool (False on eval padding)."""
+
+    x: object
+    labels: object
+    valid: object
+
+
+def _check_frame_counts(dataset: Dataset, indices: np.ndarray) -> int:
+    counts = dataset.num_frames[indices]
+    if len(counts) == 0:
+        raise DataError(f"{dataset.path}: no samples selected")
+    if np.any(counts != counts[0]):
+        first = int(np.flatnonzero(counts != counts[0])[0])
+        raise DataError(
+            f"{dataset.path}: samples have different frame counts ('{dataset.sample_ids[indices[0]]}' has "
+            f"{counts[0]}, '{dataset.sample_ids[indices[first]]}' has {counts[first]}); training needs one T "
+            f"for every sample: {BUILD_HINT}"
+        )
+    return int(counts[0])
+
+
+def _dense_joints(dataset: Dataset, indices: np.ndarray, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``indices`` as (N, T, M, V, 3) joints and (N, T, M, V) mask, read in one pass."""
+    handle = dataset._file()
+    starts = dataset.offsets[indices]
+    rows = (starts[:, None] + np.arange(frames)[None, :]).reshape(-1)
+    # h5py fancy indexing wants increasing rows; read the covering block once and gather in memory.
+    low, high = int(rows.min()), int(rows.max()) + 1
+    joints = handle["joints"][low:high][rows - low]
+    mask = handle["mask"][low:high][rows - low]
+    persons, joints_per_person = joints.shape[1], joints.shape[2]
+    return (
+        joints.reshape(len(indices), frames, persons, joints_per_person, 3),
+        mask.reshape(len(indices), frames, persons, joints_per_person),
+    )
+
+
+def _zero_absent_persons(path: Path, sample_ids: np.ndarray, joints: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """joints: (N, T, M, V, 3) -> same, absent persons zeroed; any other gap is a DataError."""
+    finite = np.isfinite(joints).all(axis=-1)
+    present = mask & finite
+    absent_person = ~present.any(axis=(1, 3))  # (N, M)
+    if absent_person[:, 0].any():
+        sample = sample_ids[int(np.flatnonzero(absent_person[:, 0])[0])]
+        raise DataError(f"{path}: sample '{sample}': person 0 has no observed joint in any frame")
+    gaps = ~present & ~absent_person[:, None, :, None]
+    if gaps.any():
+        n, t, m, v = (int(i) for i in np.argwhere(gaps)[0])
+        what = "NaN coordinates" if not finite[n, t, m, v] else "mask False"
+        raise DataError(
+            f"{path}: sample '{sample_ids[n]}' frame {t} person {m} joint {v}: {what}; a group dataset "
+            f"must have complete joints (only a wholly absent person may be NaN): {BUILD_HINT}"
+        )
+    return np.where(absent_person[:, None, :, None, None], np.float32(0.0), joints).astype(np.float32)
+
+
+def load_subset(dataset: Dataset, split: str, subset: str) -> ArraySubset:
+    """The samples that ``split`` assigns to ``subset``, as dense model input."""
+    indices = dataset.split_indices(split, subset)
+    if len(indices) == 0:
+        values = sorted(set(dataset.splits[split].tolist()) - {""})
+        raise DataError(
+            f"{dataset.path}: split '{split}' assigns no sample to '{subset}'; its subsets are: "
+            f"{', '.join(values) or 'none'}"
+        )
+    frames = _check_frame_counts(dataset, indices)
+    labels = dataset.labels[indices]
+    bad = (labels < 0) | (labels >= len(dataset.info.class_names))
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise DataError(
+            f"{dataset.path}: sample '{dataset.sample_ids[indices[first]]}' has label {labels[first]}; "
+            f"expected 0..{len(dataset.info.class_names) - 1}"
+        )
+    sample_ids = dataset.sample_ids[indices]
+    joints, mask = _dense_joints(dataset, indices, frames)
+    joints = _zero_absent_persons(dataset.path, sample_ids, joints, mask)
+    x = np.ascontiguousarray(joints.transpose(0, 2, 1, 3, 4))  # (N, T, M, V, C) -> (N, M, T, V, C)
+    return ArraySubset(name=subset, x=x, labels=labels.astype(np.int32), sample_ids=sample_ids)
+
+
+def load_training_data(config: DataConfig) -> tuple[DatasetInfo, ArraySubset, ArraySubset]:
+    """(info, train, val) for ``config``; every problem with the file is raised here, before training."""
+    with open_dataset(config.path) as dataset:
+        train = load_subset(dataset, config.split, config.train_subset)
+        val = load_subset(dataset, config.split, config.val_subset)
+        info = dataset.info
+    if train.x.shape[2] != val.x.shape[2]:
+        raise DataError(f"{config.path}: train T={train.x.shape[2]} but val T={val.x.shape[2]}: {BUILD_HINT}")
+    if config.drop_last and len(train) < config.batch_size:
+        raise DataError(
+            f"{config.path}: split '{config.split}' has {len(train)} '{config.train_subset}' samples, fewer "
+            f"than batch_size {config.batch_size}; with drop_last there would be no training batch"
+        )
+    return info, train, val
+
+
+def epoch_order(num_samples: int, seed: int, epoch: int) -> np.ndarray:
+    """The shuffled sample order of ``epoch``: a function of (seed, epoch) only, so resuming repeats it."""
+    return np.random.default_rng(np.random.SeedSequence([seed, epoch])).permutation(num_samples)
+
+
+def train_batch_indices(num_samples: int, batch_size: int, *, seed: int, epoch: int, drop_last: bool) -> list[np.ndarray]:
+    order = epoch_order(num_samples, seed, epoch)
+    stop = num_samples - num_samples % batch_size if drop_last else num_samples
+    return [order[start:start + batch_size] for start in range(0, stop, batch_size)]
+
+
+def num_train_batches(num_samples: int, batch_size: int, drop_last: bool) -> int:
+    return num_samples // batch_size if drop_last else -(-num_samples // batch_size)
+
+
+def eval_batch_indices(num_samples: int, batch_size: int) -> list[np.ndarray]:
+    return [np.arange(start, min(start + batch_size, num_samples)) for start in range(0, num_samples, batch_size)]
+
+
+def gather(subset: ArraySubset, indices: np.ndarray, batch_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Host batch for ``indices``, zero-padded to ``batch_size`` rows: (x, labels, valid)."""
+    count = len(indices)
+    x = subset.x[indices]
+    labels = subset.labels[indices]
+    valid = np.ones(count, dtype=bool)
+    if count < batch_size:
+        pad = batch_size - count
+        x = np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)])
+        labels = np.concatenate([labels, np.zeros(pad, labels.dtype)])
+        valid = np.concatenate([valid, np.zeros(pad, bool)])
+    return x, labels, valid
+
+
+Placer = Callable[[np.ndarray, np.ndarray, np.ndarray], Batch]
+
+
+def default_placer(x: np.ndarray, labels: np.ndarray, valid: np.ndarray) -> Batch:
+    import jax
+
+    return Batch(*jax.device_put((x, labels, valid)))
+
+
+def iterate(
+    subset: ArraySubset,
+    index_batches: Sequence[np.ndarray],
+    batch_size: int,
+    *,
+    prefetch: int = 2,
+    place: Placer = default_placer,
+) -> Iterator[Batch]:
+    """Device batches for ``index_batches``, prepared ``prefetch`` ahead on a background thread.
+
+    The thread does the host gather and the host-to-device copy, so the train step (which releases
+    the GIL while XLA runs) never waits for them. Closing the generator early stops the thread.
+    """
+    if prefetch == 0:
+        for indices in index_batches:
+            yield place(*gather(subset, indices, batch_size))
+        return
+    ready: queue.Queue = queue.Queue(maxsize=prefetch)
+    stop = threading.Event()
+    done = object()
+
+    def produce() -> None:
+        try:
+            for indices in index_batches:
+                item = place(*gather(subset, indices, batch_size))
+                while not stop.is_set():
+                    try:
+                        ready.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            ready.put(done)
+        except BaseException as error:  # noqa: BLE001 - handed to the consumer, which re-raises it
+            ready.put(error)
+
+    worker = threading.Thread(target=produce, name="jaxshift-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = ready.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():
+            try:
+                ready.get(timeout=0.05)
+            except queue.Empty:
+                pass
+        worker.join()
