@@ -1,0 +1,482 @@
+"""Thesis preprocessing as small pure steps on :class:`jaxshift.dataset.Sequence` (numpy, no JAX).
+
+A raw sequence (camera coordinates, missing joints as NaN + mask) becomes a training sample for one
+joint group by :func:`preprocess`, which chains the steps in this order:
+
+1. ``usable_frames``: a frame is kept when every joint of the group is observed for every person
+   present in the sequence, and (for the body frame) the four body-frame joints of person 0 are
+   observed. :func:`drop_incomplete_frames` keeps only those frames.
+2. validity: at least ``min_complete_frames`` (default 3, as in the thesis) frames remain, otherwise
+   :class:`InvalidSequence` says why.
+3. :func:`resample` to a fixed T by linear interpolation over the frame timestamps (or indices).
+   This runs on the whole-layout sequence, BEFORE the body frame, so every output frame satisfies
+   the body frame exactly (neck at the origin, pelvis on -z, shoulders in the x-z plane).
+4. :func:`to_body_frame` (thesis Section 6.4.1) or :func:`ntu_pre_normalize` (the original
+   Shift-GCN's), with axes computed from the whole-layout joints, i.e. before the group is cut out,
+   so the hands keep their orientation relative to the body.
+5. :func:`select_group`: the group's joints, as a sequence of the group's own layout.
+
+The bone and motion streams of the original Shift-GCN are :func:`bone_stream` and
+:func:`motion_stream`; they act on plain arrays so the training loader can apply them per batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from jaxshift.dataset import Sequence
+from jaxshift.skeleton import Layout, get_layout
+
+# Below this length (metres) a body axis has no direction: the frame cannot define a body frame.
+_DEGENERATE = 1e-6
+
+# Origin of the body frame per joint group (thesis 6.4.1): the neck, or the hand root joint
+# (the right hand's when both hands are used).
+GROUP_ORIGIN: dict[str, str] = {
+    "wholebody": "neck",
+    "body": "neck",
+    "hands": "right_hand_wrist",
+    "left_hand": "left_hand_wrist",
+    "right_hand": "right_hand_wrist",
+}
+
+
+class PreprocessError(ValueError):
+    """A sequence the steps cannot process; the message names the sample and the frame."""
+
+
+class InvalidSequence(PreprocessError):
+    """A sequence that is well formed but not usable (e.g. too few complete frames).
+
+    reason: a short, sample-independent text used to count drops in build summaries.
+    """
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How :func:`preprocess` turns a raw sequence into a sample.
+
+    num_frames: T of every output sample.
+    min_complete_frames: a sequence with fewer usable frames is invalid (thesis: 3).
+    normalize: ``body_frame`` (thesis), ``ntu`` (original Shift-GCN pre-normalisation) or ``none``.
+    reference: body-frame origin and axes taken in every frame (``per_frame``) or from the first
+        output frame and applied to all (``first_frame``).
+    resample_over: interpolate over ``frame_time`` (gaps left by dropped frames keep their length)
+        or over the kept frames' ``index`` (gaps collapse).
+    """
+
+    num_frames: int = 32
+    min_complete_frames: int = 3
+    normalize: Literal["body_frame", "ntu", "none"] = "body_frame"
+    reference: Literal["per_frame", "first_frame"] = "per_frame"
+    resample_over: Literal["time", "index"] = "time"
+
+    def __post_init__(self) -> None:
+        if self.num_frames < 1:
+            raise ValueError(f"num_frames must be >= 1, got {self.num_frames}")
+        if self.min_complete_frames < 1:
+            raise ValueError(f"min_complete_frames must be >= 1, got {self.min_complete_frames}")
+
+
+# ----------------------------------------------------------------------------------------- groups
+
+
+def group_indices(layout: Layout, group: str) -> tuple[int, ...]:
+    """Joint indices of ``group`` in ``layout``; the layout's own name means all its joints."""
+    if group == layout.name:
+        return tuple(range(layout.num_joints))
+    if group in layout.groups:
+        return tuple(layout.groups[group])
+    known = ", ".join([layout.name] + sorted(layout.groups))
+    raise KeyError(f"layout '{layout.name}' has no joint group '{group}'; known groups: {known}")
+
+
+def group_layout(layout: Layout, group: str) -> Layout:
+    """The layout of the joints that :func:`select_group` returns for ``group``."""
+    if group == layout.name:
+        return layout
+    indices = group_indices(layout, group)
+    try:
+        target = get_layout(group)
+    except KeyError:
+        raise KeyError(
+            f"group '{group}' of layout '{layout.name}' has no layout of its own; "
+            f"add a layout named '{group}' to jaxshift.skeleton.LAYOUTS"
+        ) from None
+    if target.num_joints != len(indices):
+        raise KeyError(
+            f"group '{group}' of layout '{layout.name}' has {len(indices)} joints, "
+            f"layout '{group}' has {target.num_joints}"
+        )
+    return target
+
+
+def group_origin(layout: Layout, group: str) -> int:
+    """Index (in ``layout``) of the joint the body frame puts at the origin for ``group``."""
+    name = GROUP_ORIGIN.get(group)
+    if name is not None and name in layout.joint_names:
+        return layout.index(name)
+    if layout.body_frame is None:
+        raise KeyError(f"layout '{layout.name}' defines no body frame, so group '{group}' has no origin joint")
+    return layout.body_frame.neck
+
+
+def select_group(sequence: Sequence, layout: Layout, group: str) -> Sequence:
+    """The joints of ``group`` only: joints (T, M, V_group, 3)."""
+    indices = list(group_indices(layout, group))
+    return dataclasses.replace(sequence, joints=sequence.joints[:, :, indices], mask=sequence.mask[:, :, indices])
+
+
+# ----------------------------------------------------------------------------------------- frames
+
+
+def present_persons(mask: np.ndarray) -> np.ndarray:
+    """mask: (T, M, V) -> (M,) bool, True for a person observed in at least one frame."""
+    return mask.any(axis=(0, 2))
+
+
+def complete_frames(mask: np.ndarray, joints: tuple[int, ...] | list[int] | None = None) -> np.ndarray:
+    """mask: (T, M, V) -> (T,) bool: every joint in ``joints`` (default all) is observed for every
+    person present in the sequence. A sequence with nobody in it has no complete frame."""
+    selected = mask if joints is None else mask[:, :, list(joints)]
+    present = present_persons(mask)
+    if not present.any():
+        return np.zeros(mask.shape[0], dtype=bool)
+    return selected[:, present].all(axis=(1, 2))
+
+
+def keep_frames(sequence: Sequence, keep: np.ndarray) -> Sequence:
+    """The frames where ``keep`` (T,) is True, in order."""
+    return dataclasses.replace(
+        sequence, joints=sequence.joints[keep], mask=sequence.mask[keep], frame_time=sequence.frame_time[keep]
+    )
+
+
+def drop_incomplete_frames(sequence: Sequence, joints: tuple[int, ...] | list[int] | None = None) -> Sequence:
+    """Keep only the frames where ``joints`` (default all) are complete, see :func:`complete_frames`."""
+    return keep_frames(sequence, complete_frames(sequence.mask, joints))
+
+
+def is_valid(mask: np.ndarray, joints: tuple[int, ...] | list[int] | None = None, min_complete_frames: int = 3) -> bool:
+    """mask: (T, M, V). The thesis's validity: at least ``min_complete_frames`` complete frames."""
+    return int(complete_frames(mask, joints).sum()) >= min_complete_frames
+
+
+# --------------------------------------------------------------------------------------- resample
+
+
+def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "index"] = "time") -> Sequence:
+    """Linear interpolation to ``num_frames`` frames evenly spaced from the first to the last frame.
+
+    over="time": positions are ``frame_time`` (must strictly increase); over="index": 0..T-1.
+    The first and last output frames are the input's first and last frames exactly. An output
+    frame between two inputs is observed only where both neighbours are. The output
+    ``frame_time`` holds the resampling instants (evenly spaced between the first and the last
+    input timestamp); a one-frame input is repeated, every copy with its timestamp.
+    """
+    if num_frames < 1:
+        raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample to {num_frames} frames")
+    count = sequence.num_frames
+    if count == 0:
+        raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample an empty sequence")
+    times = sequence.frame_time.astype(np.float64)
+    if over == "time":
+        steps = np.diff(times)
+        if np.any(~np.isfinite(times)) or np.any(steps <= 0):
+            bad = int(np.flatnonzero(~np.isfinite(times[1:]) | (steps <= 0))[0]) + 1 if count > 1 else 0
+            raise PreprocessError(
+                f"sample '{sequence.sample_id}': frame {bad}: frame_time must be finite and strictly "
+                f"increasing to resample over time, got {times[bad - 1] if bad else None} then {times[bad]}"
+            )
+        positions = times
+    elif over == "index":
+        positions = np.arange(count, dtype=np.float64)
+    else:
+        raise PreprocessError(f"resample over must be 'time' or 'index', got {over!r}")
+    if count == 1:
+        picks = np.zeros(num_frames, dtype=np.int64)
+        return dataclasses.replace(
+            sequence,
+            joints=sequence.joints[picks],
+            mask=sequence.mask[picks],
+            frame_time=np.full(num_frames, times[0], dtype=np.float64),
+        )
+    targets = np.linspace(positions[0], positions[-1], num_frames)
+    targets[-1] = positions[-1]  # linspace can miss the end by one ulp
+    left = np.clip(np.searchsorted(positions, targets, side="right") - 1, 0, count - 2)
+    weight = (targets - positions[left]) / (positions[left + 1] - positions[left])
+    weight = np.clip(weight, 0.0, 1.0)
+    before = sequence.joints[left].astype(np.float64)
+    after = sequence.joints[left + 1].astype(np.float64)
+    w = weight[:, None, None, None]
+    # (1 - w) a + w b is exact at w = 0 and w = 1; where one side is NaN and has no weight, use the other.
+    joints = np.where(w == 0, before, np.where(w == 1, after, (1 - w) * before + w * after))
+    mask_before, mask_after = sequence.mask[left], sequence.mask[left + 1]
+    wm = weight[:, None, None]
+    mask = np.where(wm == 0, mask_before, np.where(wm == 1, mask_after, mask_before & mask_after))
+    joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
+    if over == "time":
+        frame_time = targets
+    else:
+        frame_time = np.interp(targets, positions, times)
+    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
+
+
+# ------------------------------------------------------------------------------------- body frame
+
+
+def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> np.ndarray:
+    """Rotation into the thesis body frame, one per frame, from person 0.
+
+    joints: (T, M, V, 3) in ``layout``. Returns (T, 3, 3) whose ROWS are the body axes in input
+    coordinates: z = pelvis -> neck, x = left -> right shoulder made orthogonal to z, y = z cross x
+    (right-handed: x to the person's right, y forward out of the chest, z up the spine).
+    ``R @ (p - origin)`` expresses a point in the body frame.
+    """
+    body = layout.body_frame
+    if body is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    person = joints[:, 0].astype(np.float64)
+    z = person[:, body.neck] - person[:, body.pelvis]
+    z_length = np.linalg.norm(z, axis=-1)
+    across = person[:, body.right_shoulder] - person[:, body.left_shoulder]
+    bad = ~np.isfinite(z_length) | (z_length < _DEGENERATE)
+    if bad.any():
+        frame = int(np.flatnonzero(bad)[0])
+        raise PreprocessError(
+            f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the body z axis is undefined"
+        )
+    z = z / z_length[:, None]
+    x = across - np.sum(across * z, axis=-1, keepdims=True) * z
+    x_length = np.linalg.norm(x, axis=-1)
+    bad = ~np.isfinite(x_length) | (x_length < _DEGENERATE)
+    if bad.any():
+        frame = int(np.flatnonzero(bad)[0])
+        raise PreprocessError(
+            f"{where}: frame {frame}: the shoulder line is missing or parallel to the spine, "
+            "so the body x axis is undefined"
+        )
+    x = x / x_length[:, None]
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+def to_body_frame(
+    sequence: Sequence,
+    layout: Layout,
+    *,
+    origin: int | None = None,
+    reference: Literal["per_frame", "first_frame"] = "per_frame",
+) -> Sequence:
+    """Express every joint of every person in the body frame of person 0 (thesis Section 6.4.1).
+
+    origin: the joint (index in ``layout``) put at the origin, default the neck; use
+    :func:`group_origin` for hand groups (hand root, rotated by the same body axes).
+    reference="per_frame": origin and axes of each frame; "first_frame": those of frame 0 for all.
+    Missing joints stay NaN.
+    """
+    where = f"sample '{sequence.sample_id}'"
+    if layout.body_frame is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    if sequence.num_frames == 0:
+        raise PreprocessError(f"{where}: empty sequence")
+    origin = layout.body_frame.neck if origin is None else origin
+    joints = sequence.joints.astype(np.float64)
+    if reference == "per_frame":
+        rotation = body_axes(sequence.joints, layout, where=where)
+        centre = joints[:, 0, origin]
+    elif reference == "first_frame":
+        rotation = np.repeat(body_axes(sequence.joints[:1], layout, where=where), sequence.num_frames, axis=0)
+        centre = np.repeat(joints[:1, 0, origin], sequence.num_frames, axis=0)
+    else:
+        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
+    if not np.all(np.isfinite(centre)):
+        frame = int(np.flatnonzero(~np.all(np.isfinite(centre), axis=-1))[0])
+        raise PreprocessError(f"{where}: frame {frame}: origin joint '{layout.joint_names[origin]}' is missing")
+    local = np.einsum("tij,tmvj->tmvi", rotation, joints - centre[:, None, None, :])
+    return dataclasses.replace(sequence, joints=local.astype(np.float32))
+
+
+# ------------------------------------------------------------------------ NTU pre-normalisation
+
+
+def _rotation_onto(vector: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The original's rotation_matrix(cross(v, t), angle(v, t)): turns ``vector`` onto ``target``
+    about their common normal (identity when they are already parallel, as there)."""
+    axis = np.cross(vector, target)
+    norms = np.linalg.norm(vector) * np.linalg.norm(target)
+    angle = np.arccos(np.clip(np.dot(vector, target) / norms, -1.0, 1.0)) if norms > 0 else 0.0
+    if np.abs(axis).sum() < 1e-6 or abs(angle) < 1e-6:
+        return np.eye(3)
+    axis = axis / np.linalg.norm(axis)
+    a = np.cos(angle / 2.0)
+    b, c, d = -axis * np.sin(angle / 2.0)
+    aa, bb, cc, dd = a * a, b * b, c * c, d * d
+    bc, ad, ac, ab, bd, cd = b * c, a * d, a * c, a * b, b * d, c * d
+    return np.array(
+        [
+            [aa + bb - cc - dd, 2 * (bc + ad), 2 * (bd - ac)],
+            [2 * (bc - ad), aa + cc - bb - dd, 2 * (cd + ab)],
+            [2 * (bd + ac), 2 * (cd - ab), aa + dd - bb - cc],
+        ]
+    )
+
+
+def ntu_pre_normalize(
+    sequence: Sequence,
+    layout: Layout | None = None,
+    *,
+    center: str = "spine_mid",
+    z_axis: tuple[str, str] = ("spine_base", "spine_mid"),
+    x_axis: tuple[str, str] = ("left_shoulder", "right_shoulder"),
+    pad_to: int | None = None,
+) -> Sequence:
+    """The original Shift-GCN ``pre_normalization`` (data_gen/preprocess.py), on NaN/mask data.
+
+    1. Per person: if its first frame is empty, move its non-empty frames to the front; fill its
+       trailing empty frames by repeating its frames from the start (``pad_to`` first extends the
+       sequence with empty frames, as the original's zero-filled 300-frame arrays).
+    2. Subtract, per frame, person 0's ``center`` joint from every observed joint of every person
+       (nothing is subtracted in a frame where it is unobserved, as the original's zeros).
+    3. Rotate all so that person 0's ``z_axis`` bone at frame 0 is parallel to +z.
+    4. Then so that person 0's ``x_axis`` bone (right minus left shoulder) at frame 0 is parallel
+       to +x (about the common normal, as the original: the z alignment is not kept exactly).
+    A frame is empty for a person when none of its joints is observed. ``frame_time`` is shared by
+    the persons, so it stays as it is (padded frames continue the last timestamp in steps of one).
+    """
+    layout = get_layout("ntu") if layout is None else layout
+    where = f"sample '{sequence.sample_id}'"
+    try:
+        centre_index = layout.index(center)
+        z_from, z_to = (layout.index(name) for name in z_axis)
+        x_from, x_to = (layout.index(name) for name in x_axis)
+    except KeyError as error:
+        raise PreprocessError(f"{where}: NTU pre-normalisation: {error.args[0]}") from None
+    joints = sequence.joints.astype(np.float64)
+    mask = sequence.mask.copy()
+    frame_time = sequence.frame_time.astype(np.float64)
+    if pad_to is not None and pad_to > sequence.num_frames:
+        extra = pad_to - sequence.num_frames
+        joints = np.concatenate([joints, np.full((extra,) + joints.shape[1:], np.nan)])
+        mask = np.concatenate([mask, np.zeros((extra,) + mask.shape[1:], dtype=bool)])
+        last = frame_time[-1] if len(frame_time) else -1.0
+        frame_time = np.concatenate([frame_time, last + 1.0 + np.arange(extra)])
+    num_frames = joints.shape[0]
+    for person in range(joints.shape[1]):
+        filled = mask[:, person].any(axis=-1)
+        if not filled.any():
+            continue
+        if not filled[0]:
+            order = np.concatenate([np.flatnonzero(filled), np.flatnonzero(~filled)])
+            joints[:, person] = joints[order, person]
+            mask[:, person] = mask[order, person]
+            filled = filled[order]
+        empty = np.flatnonzero(~filled)
+        if len(empty):
+            start = int(empty[0])
+            if not filled[start:].any():
+                # The original repeats frames 0..start-1 over the empty tail.
+                source = np.arange(num_frames - start) % start
+                joints[start:, person] = joints[source, person]
+                mask[start:, person] = mask[source, person]
+    main = mask[:, 0].any()
+    if not main:
+        raise PreprocessError(f"{where}: person 0 is never observed; NTU pre-normalisation needs it")
+    centre = np.where(mask[:, 0, centre_index, None], joints[:, 0, centre_index], 0.0)
+    joints = joints - centre[:, None, None, :]
+    for (start, stop), target in (((z_from, z_to), np.array([0.0, 0.0, 1.0])), ((x_from, x_to), np.array([1.0, 0.0, 0.0]))):
+        if not (mask[0, 0, start] and mask[0, 0, stop]):
+            raise PreprocessError(
+                f"{where}: frame 0: joints '{layout.joint_names[start]}' and '{layout.joint_names[stop]}' "
+                "of person 0 must be observed to align the axes"
+            )
+        rotation = _rotation_onto(joints[0, 0, stop] - joints[0, 0, start], target)
+        joints = np.einsum("ij,tmvj->tmvi", rotation, joints)
+    joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
+    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
+
+
+# ---------------------------------------------------------------------------------------- streams
+
+
+def bone_stream(x: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """x: (..., V, C) -> bone[..., v, :] = x[..., v, :] - x[..., parents[v], :]; the root (its own
+    parent) gets 0, like the original's self-paired joint."""
+    return x - x[..., np.asarray(parents), :]
+
+
+def motion_stream(x: np.ndarray, *, time_axis: int = -3) -> np.ndarray:
+    """x: (..., T, V, C) -> m[t] = x[t+1] - x[t] along ``time_axis``, and m[T-1] = 0."""
+    x = np.asarray(x)
+    axis = time_axis % x.ndim
+    difference = np.diff(x, axis=axis)
+    zero_shape = list(x.shape)
+    zero_shape[axis] = 1
+    return np.concatenate([difference, np.zeros(zero_shape, dtype=x.dtype)], axis=axis)
+
+
+# --------------------------------------------------------------------------------------- pipeline
+
+
+def reference_joints(layout: Layout, normalize: str) -> tuple[int, ...]:
+    """The joints of person 0 that normalisation ``normalize`` needs in every kept frame."""
+    if normalize == "body_frame":
+        body = layout.body_frame
+        if body is None:
+            raise PreprocessError(f"layout '{layout.name}' defines no body frame; use normalize: none or ntu")
+        return (body.neck, body.pelvis, body.left_shoulder, body.right_shoulder)
+    if normalize == "ntu":
+        missing = [n for n in ("spine_base", "spine_mid", "left_shoulder", "right_shoulder") if n not in layout.joint_names]
+        if missing:
+            raise PreprocessError(f"normalize: ntu needs joints {missing}, which layout '{layout.name}' lacks")
+        return tuple(layout.index(n) for n in ("spine_base", "spine_mid", "left_shoulder", "right_shoulder"))
+    if normalize == "none":
+        return ()
+    raise PreprocessError(f"normalize must be 'body_frame', 'ntu' or 'none', got {normalize!r}")
+
+
+def usable_frames(sequence: Sequence, layout: Layout, group: str, normalize: str = "body_frame") -> np.ndarray:
+    """(T,) bool: the group is complete and person 0's normalisation joints are observed."""
+    complete = complete_frames(sequence.mask, group_indices(layout, group))
+    needed = list(reference_joints(layout, normalize))
+    if needed:
+        complete &= sequence.mask[:, 0, needed].all(axis=-1)
+    return complete
+
+
+def preprocess(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig = PreprocessConfig()) -> Sequence:
+    """Raw whole-layout sequence -> sample of ``group``: (num_frames, M, V_group, 3), complete for
+    every present person, in the body frame. Raises :class:`InvalidSequence` for too few usable
+    frames and :class:`PreprocessError` for geometry the body frame cannot use."""
+    where = f"sample '{sequence.sample_id}'"
+    if sequence.joints.shape[2] != layout.num_joints:
+        raise PreprocessError(
+            f"{where}: has {sequence.joints.shape[2]} joints, layout '{layout.name}' has {layout.num_joints}"
+        )
+    usable = usable_frames(sequence, layout, group, config.normalize)
+    count = int(usable.sum())
+    if count < config.min_complete_frames:
+        raise InvalidSequence(
+            f"{where}: {count} of {sequence.num_frames} frames have a complete '{group}' group "
+            f"(need >= {config.min_complete_frames})",
+            reason=f"fewer than {config.min_complete_frames} complete frames",
+        )
+    kept = keep_frames(sequence, usable)
+    kept = resample(kept, config.num_frames, over=config.resample_over)
+    if config.normalize == "body_frame":
+        kept = to_body_frame(kept, layout, origin=group_origin(layout, group), reference=config.reference)
+    elif config.normalize == "ntu":
+        kept = ntu_pre_normalize(kept, layout)
+    sample = select_group(kept, layout, group)
+    present = present_persons(sample.mask)
+    if not sample.mask[:, present].all() or not np.isfinite(sample.joints[:, present]).all():
+        raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
+    return sample
