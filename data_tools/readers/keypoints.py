@@ -1,0 +1,233 @@
+"""What the 2D pose-estimator readers (OpenPose, COCO-WholeBody, MediaPipe) share.
+
+* ``track_main_person``: which of several detected people is the one to keep, consistently over frames.
+* ``assemble_wholebody``: body (15) + OpenPose-ordered hands (21 each) -> jaxshift's ``wholebody`` (39).
+* ``DepthSource`` / ``lift_wholebody``: 2D pixels become 3D only through ``data_tools.lift`` with real
+  depth images; a 2D source without them is an error that says so (no depth is ever guessed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence as Seq
+
+import numpy as np
+
+from jaxshift.skeleton import OPENPOSE_HAND_POINTS, get_layout
+
+from data_tools.lift import Intrinsics, LiftSettings, lift_sequence
+from data_tools.readers.common import ReadError
+
+WHOLEBODY = get_layout("wholebody")
+BODY_SIZE = len(WHOLEBODY.groups["body"])
+LEFT_HAND = WHOLEBODY.groups["left_hand"]
+RIGHT_HAND = WHOLEBODY.groups["right_hand"]
+NECK = WHOLEBODY.index("neck")
+PELVIS = WHOLEBODY.index("pelvis")
+
+
+def track_main_person(
+    people: Seq[Seq[tuple[np.ndarray, np.ndarray]]],
+    ids: Seq[Seq[int]] | None = None,
+    gate: float = 1.0,
+) -> list[int]:
+    """The index of the main person in every frame (-1 where that person is not seen).
+
+    people[t][p] = (points (V, D) with D >= 2, valid (V,) bool): the body keypoints of person p in frame t.
+    ids[t][p]: the estimator's person id; when every id is >= 0 (tracking was on) the ids are the tracks.
+    Otherwise tracks are built greedily frame to frame: a person continues the track whose last centroid
+    (mean of its valid points, first two coordinates) is nearest, when the distance is at most ``gate``
+    times the larger of the two bounding-box diagonals; anyone else starts a new track.
+    The main person is the track with the largest sum, over its frames, of the bounding-box diagonal of
+    its valid points: the person who is both large (near the camera) and present most of the time.
+    Ties go to the track that appeared first.
+    """
+    centroids: list[list[np.ndarray | None]] = []
+    sizes: list[list[float]] = []
+    for frame in people:
+        frame_centroids: list[np.ndarray | None] = []
+        frame_sizes: list[float] = []
+        for points, valid in frame:
+            if not np.any(valid):
+                frame_centroids.append(None)
+                frame_sizes.append(0.0)
+                continue
+            seen = np.asarray(points)[np.asarray(valid)][:, :2]
+            frame_centroids.append(seen.mean(axis=0))
+            frame_sizes.append(float(np.linalg.norm(seen.max(axis=0) - seen.min(axis=0))))
+        centroids.append(frame_centroids)
+        sizes.append(frame_sizes)
+
+    members: list[dict[int, int]] = []
+    use_ids = ids is not None and all(len(frame_ids) == len(frame) for frame_ids, frame in zip(ids, people)) and all(
+        person_id >= 0 for frame_ids in ids for person_id in frame_ids
+    )
+    if use_ids:
+        by_id: dict[int, int] = {}
+        for frame, frame_ids in enumerate(ids):  # type: ignore[arg-type]
+            for person, person_id in enumerate(frame_ids):
+                if centroids[frame][person] is None:
+                    continue
+                track = by_id.setdefault(person_id, len(members))
+                if track == len(members):
+                    members.append({})
+                members[track].setdefault(frame, person)
+    else:
+        last: list[tuple[np.ndarray, float]] = []
+        for frame in range(len(people)):
+            pairs = []
+            for track, (centroid, size) in enumerate(last):
+                for person, person_centroid in enumerate(centroids[frame]):
+                    if person_centroid is None:
+                        continue
+                    scale = max(size, sizes[frame][person], 1e-9)
+                    pairs.append((float(np.linalg.norm(person_centroid - centroid)) / scale, track, person))
+            pairs.sort()
+            used_tracks: set[int] = set()
+            used_people: set[int] = set()
+            for cost, track, person in pairs:
+                if cost > gate or track in used_tracks or person in used_people:
+                    continue
+                used_tracks.add(track)
+                used_people.add(person)
+                members[track][frame] = person
+                last[track] = (centroids[frame][person], sizes[frame][person])  # type: ignore[assignment]
+            for person, person_centroid in enumerate(centroids[frame]):
+                if person_centroid is not None and person not in used_people:
+                    members.append({frame: person})
+                    last.append((person_centroid, sizes[frame][person]))
+    if not members:
+        return [-1] * len(people)
+    scores = [sum(sizes[frame][person] for frame, person in track.items()) for track in members]
+    main = members[int(np.argmax(scores))]
+    return [main.get(frame, -1) for frame in range(len(people))]
+
+
+def assemble_wholebody(
+    body: np.ndarray,
+    body_valid: np.ndarray,
+    left_hand: np.ndarray,
+    left_valid: np.ndarray,
+    right_hand: np.ndarray,
+    right_valid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """body (T, 15, D) in jaxshift ``body`` order and hands (T, 21, D) in OpenPose hand order
+    -> (T, 39, D) and valid (T, 39) in ``wholebody`` order (hands cut to OPENPOSE_HAND_POINTS)."""
+    keep = list(OPENPOSE_HAND_POINTS)
+    points = np.concatenate([body, left_hand[:, keep], right_hand[:, keep]], axis=1)
+    valid = np.concatenate([body_valid, left_valid[:, keep], right_valid[:, keep]], axis=1)
+    return points, valid
+
+
+def fill_midpoint(points: np.ndarray, valid: np.ndarray, target: int, first: int, second: int) -> None:
+    """points[:, target] = midpoint of joints ``first`` and ``second`` where both are valid (in place)."""
+    both = valid[:, first] & valid[:, second]
+    points[:, target] = np.where(both[:, None], (points[:, first] + points[:, second]) / 2.0, np.nan)
+    valid[:, target] = both
+
+
+class _DepthFiles:
+    """One depth image per frame from a directory of ``.npy`` files, read only when asked for."""
+
+    def __init__(self, files: list[Path]) -> None:
+        self.files = files
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, frame: int) -> np.ndarray:
+        file = self.files[frame]
+        try:
+            image = np.load(file, allow_pickle=False)
+        except (OSError, ValueError) as error:
+            raise ReadError(file, "", f"cannot read the depth image ({error}); expected a .npy (H, W) array") from None
+        if image.ndim != 2:
+            raise ReadError(file, "", f"depth image must be (H, W), got shape {image.shape}")
+        return image
+
+
+@dataclass(frozen=True)
+class DepthSource:
+    """Depth images and intrinsics for lifting a 2D source, and the lifting rules.
+
+    depth: a ``.npy`` array (T, H, W), or a directory of per-frame ``(H, W)`` ``.npy`` files (sorted by
+    name, one per keypoint frame); when a reader reads several sequences, the one for sequence ``X`` is
+    ``depth/X.npy`` or ``depth/X/``. Values are raw sensor units (0 = no measurement) times depth_scale = metres.
+    """
+
+    depth: Path
+    intrinsics: Intrinsics
+    settings: LiftSettings
+
+    def frames(self, sequence: str | None, num_frames: int, source_file: str) -> Any:
+        """The depth images of one sequence (``sequence`` None: ``depth`` itself), checked against ``num_frames``."""
+        root = self.depth if sequence is None else self._find(sequence, source_file)
+        if root.is_dir():
+            files = sorted(root.glob("*.npy"))
+            frames: Any = _DepthFiles(files)
+        else:
+            try:
+                frames = np.load(root, mmap_mode="r", allow_pickle=False)
+            except (OSError, ValueError) as error:
+                raise ReadError(root, "", f"cannot read the depth images ({error}); expected a .npy (T, H, W) array") from None
+            if frames.ndim != 3:
+                raise ReadError(root, "", f"depth images must be (T, H, W), got shape {frames.shape}")
+        if len(frames) != num_frames:
+            raise ReadError(source_file, "", f"has {num_frames} keypoint frames but {root} holds {len(frames)} depth images")
+        return frames
+
+    def _find(self, sequence: str, source_file: str) -> Path:
+        for candidate in (self.depth / f"{sequence}.npy", self.depth / sequence):
+            if candidate.exists():
+                return candidate
+        raise ReadError(source_file, "", f"no depth images for sequence '{sequence}': expected {self.depth / sequence}.npy or {self.depth / sequence}/")
+
+
+def depth_source(
+    depth: str | Path | None,
+    intrinsics: Any,
+    depth_scale: float = 0.001,
+    body_window: int = 5,
+    hand_window: int = 5,
+    body_rule: str = "median",
+    hand_rule: str = "min",
+) -> DepthSource | None:
+    """Reader options -> DepthSource (None when no depth is given); depth without intrinsics is an error."""
+    if depth is None:
+        if intrinsics is not None:
+            raise ValueError("intrinsics were given without depth images (option 'depth')")
+        return None
+    if intrinsics is None:
+        raise ValueError("depth images need the camera intrinsics (option 'intrinsics': cx, cy, fx, fy)")
+    depth = Path(depth)
+    if not depth.exists():
+        raise ReadError(depth, "", "no such depth image file or directory")
+    settings = LiftSettings(
+        depth_scale=float(depth_scale),
+        default_window=int(body_window),
+        default_rule=body_rule,  # type: ignore[arg-type]
+        windows=(("hands", int(hand_window)),),
+        rules=(("hands", hand_rule),),  # type: ignore[arg-type]
+    )
+    settings.per_joint("wholebody")  # validate windows and rules now, not at the first file
+    return DepthSource(depth=depth, intrinsics=Intrinsics.parse(intrinsics), settings=settings)
+
+
+def need_depth(file: str | Path, what: str) -> ReadError:
+    """The error for a 2D source read without depth images."""
+    return ReadError(
+        file,
+        "",
+        f"{what} are 2D pixel coordinates; jaxshift needs 3D joints. Give depth images registered to the "
+        "colour camera and its intrinsics (reader options 'depth' and 'intrinsics'; see data_tools.lift) "
+        "so the keypoints can be lifted; no depth is guessed",
+    )
+
+
+def lift_wholebody(
+    uv: np.ndarray, valid: np.ndarray, source: DepthSource, sequence: str | None, source_file: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """uv (T, 39, 2) pixels, valid (T, 39) in ``wholebody`` order -> joints (T, 39, 3) metres, mask (T, 39)."""
+    frames = source.frames(sequence, len(uv), source_file)
+    return lift_sequence(uv, valid, frames, source.intrinsics, "wholebody", source.settings)

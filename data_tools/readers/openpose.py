@@ -1,0 +1,309 @@
+"""OpenPose per-frame JSON (``*_keypoints.json``): BODY_25 or COCO-18 body plus both hands, 2D or 3D.
+
+One sequence is one directory of per-frame files (sorted by the frame number in ``..._<n>_keypoints.json``,
+else by name). ``read_openpose`` takes such a directory, or a directory of them (one sequence each).
+
+Mapping to ``wholebody``: body joints 0..14 of BODY_25 (``jaxshift.skeleton.BODY25_POINTS``: nose as
+head, neck, arms, mid-hip as pelvis, legs); for COCO-18 the same joints by name, with the pelvis
+inferred as the midpoint of the hips (COCO-18 has no mid-hip); hands: ``OPENPOSE_HAND_POINTS`` of
+``hand_left/right_keypoints_*``. A keypoint with confidence <= ``min_confidence`` (OpenPose writes 0 for
+"not detected") is missing.
+
+Coordinates: ``pose_keypoints_3d`` (x, y, z, score per point) when present, times ``scale_3d`` (OpenPose
+writes them in the units of its camera calibration, so the factor must be given: 0.001 for millimetres).
+``pose_keypoints_2d`` (pixels) become 3D only through ``data_tools.lift`` with depth images
+(options ``depth``, ``intrinsics``); a 2D-only source without them is an error. ``variant`` forces one.
+
+Several people per frame: the main person is chosen by ``keypoints.track_main_person`` (tracks from
+``person_id`` when OpenPose tracking was on, else nearest-centroid matching; the track with the largest
+summed body size wins), so the same person is kept in every frame.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+
+from data_tools.readers.common import ReadError, SourceData, collect, load_json, number_array, require_dir
+from data_tools.readers.keypoints import (
+    BODY_SIZE,
+    PELVIS,
+    DepthSource,
+    assemble_wholebody,
+    depth_source,
+    fill_midpoint,
+    lift_wholebody,
+    need_depth,
+    track_main_person,
+)
+
+BODY_POINTS = {"body25": 25, "coco18": 18}
+HAND_POINTS = 21
+# jaxshift body order -> source index; -1 = inferred (COCO-18 pelvis = midpoint of the hips).
+_BODY_INDEX = {
+    "body25": tuple(range(BODY_SIZE)),
+    "coco18": (0, 1, 2, 3, 4, 5, 6, 7, -1, 8, 9, 10, 11, 12, 13),
+}
+_RIGHT_HIP, _LEFT_HIP = 9, 12  # in jaxshift body order
+_FRAME_NUMBER = re.compile(r"(\d+)(?:_keypoints)?\.json$")
+_PARTS = ("pose", "hand_left", "hand_right")
+
+
+@dataclass(frozen=True)
+class OpenPosePerson:
+    """One person of one frame. Each keypoint array is (P, 3) = x, y, confidence (2D) or (P, 4) = x, y, z,
+    score (3D), or None when OpenPose did not write that part."""
+
+    person_id: int
+    pose_2d: np.ndarray | None
+    pose_3d: np.ndarray | None
+    hand_left_2d: np.ndarray | None
+    hand_left_3d: np.ndarray | None
+    hand_right_2d: np.ndarray | None
+    hand_right_3d: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class OpenPoseFrame:
+    path: Path
+    version: float | None
+    people: tuple[OpenPosePerson, ...]
+
+
+def read_openpose_frame(path: str | Path) -> OpenPoseFrame:
+    """Parse one OpenPose JSON frame; anything but the documented structure is a ReadError."""
+    path = Path(path)
+    document = load_json(path)
+    if not isinstance(document, dict):
+        raise ReadError(path, "top level", f"expected a JSON object with 'people', got {type(document).__name__}")
+    if "people" not in document:
+        raise ReadError(path, "top level", "expected a 'people' list")
+    people_value = document["people"]
+    if not isinstance(people_value, list):
+        raise ReadError(path, "people", f"expected a list, got {type(people_value).__name__}")
+    version = document.get("version")
+    if version is not None and (isinstance(version, bool) or not isinstance(version, (int, float))):
+        raise ReadError(path, "version", f"expected a number, got {version!r:.40}")
+    people = tuple(_read_person(path, index, person) for index, person in enumerate(people_value))
+    return OpenPoseFrame(path=path, version=None if version is None else float(version), people=people)
+
+
+def _read_person(path: Path, index: int, person: Any) -> OpenPosePerson:
+    where = f"people[{index}]"
+    if not isinstance(person, dict):
+        raise ReadError(path, where, f"expected an object, got {type(person).__name__}")
+    person_id = person.get("person_id", -1)
+    if isinstance(person_id, list) and len(person_id) == 1:
+        person_id = person_id[0]
+    if isinstance(person_id, bool) or not isinstance(person_id, int):
+        raise ReadError(path, f"{where}.person_id", f"expected an integer or [integer], got {person_id!r:.40}")
+    arrays: dict[str, np.ndarray | None] = {}
+    for part in _PARTS:
+        for dims, width in (("2d", 3), ("3d", 4)):
+            key = f"{part}_keypoints_{dims}"
+            arrays[f"{part}_{dims}"] = _keypoints(path, f"{where}.{key}", person.get(key), width, part)
+    return OpenPosePerson(person_id=person_id, **arrays)
+
+
+def _keypoints(path: Path, where: str, value: Any, width: int, part: str) -> np.ndarray | None:
+    if value is None:
+        return None
+    flat = number_array(value, path, where, "keypoints")
+    if flat.ndim != 1:
+        raise ReadError(path, where, "expected a flat list of numbers")
+    if flat.size == 0:
+        return None
+    if flat.size % width:
+        raise ReadError(path, where, f"expected {width} values per keypoint, got {flat.size} values")
+    points = flat.reshape(-1, width)
+    allowed = (HAND_POINTS,) if part != "pose" else tuple(BODY_POINTS.values())
+    if len(points) not in allowed:
+        expected = " or ".join(str(count) for count in allowed)
+        raise ReadError(path, where, f"expected {expected} keypoints, got {len(points)}")
+    return points
+
+
+def sequence_frames(directory: Path) -> list[tuple[int, Path]]:
+    """(frame number, file) of a sequence directory, in frame order."""
+    files = [file for file in directory.iterdir() if file.suffix == ".json" and file.is_file()]
+    if not files:
+        raise ReadError(directory, "", "no OpenPose .json frames in the directory")
+    numbers = [_FRAME_NUMBER.search(file.name) for file in files]
+    if all(numbers):
+        frames = sorted((int(match.group(1)), file) for match, file in zip(numbers, files))  # type: ignore[union-attr]
+        for (first, file), (second, other) in zip(frames, frames[1:]):
+            if first == second:
+                raise ReadError(other, "file name", f"frame number {second} also used by {file.name}")
+        return frames
+    return list(enumerate(sorted(files)))
+
+
+def openpose_sequence(
+    directory: str | Path,
+    *,
+    variant: Literal["auto", "2d", "3d"] = "auto",
+    body: Literal["auto", "body25", "coco18"] = "auto",
+    depth: DepthSource | None = None,
+    depth_key: str | None = None,
+    scale_3d: float | None = None,
+    min_confidence: float = 0.0,
+    fps: float | None = None,
+    gate: float = 1.0,
+    label: int = -1,
+) -> Sequence:
+    """One directory of OpenPose frames -> a ``wholebody`` Sequence (M=1, the main person)."""
+    directory = Path(directory)
+    numbered = sequence_frames(directory)
+    frames = [read_openpose_frame(file) for _, file in numbered]
+    body = _body_format(frames, body)
+    use_3d = _use_3d(frames, variant)
+    dims = "3d" if use_3d else "2d"
+    if use_3d and scale_3d is None:
+        raise ReadError(
+            directory, "", "has pose_keypoints_3d, whose unit is that of the OpenPose camera calibration; set "
+            "the reader option scale_3d (0.001 when the calibration was in millimetres)"
+        )
+    if not use_3d and depth is None:
+        raise need_depth(directory, "these OpenPose keypoints (pose_keypoints_2d)")
+
+    def body_of(person: OpenPosePerson) -> tuple[np.ndarray, np.ndarray]:
+        points = getattr(person, f"pose_{dims}")
+        if points is None:
+            return np.zeros((1, 2)), np.zeros(1, dtype=bool)
+        return points[:, :-1], points[:, -1] > min_confidence
+
+    main = track_main_person(
+        [[body_of(person) for person in frame.people] for frame in frames],
+        ids=[[person.person_id for person in frame.people] for frame in frames],
+        gate=gate,
+    )
+    width = 3 if use_3d else 2
+    num_frames = len(frames)
+    body_points = np.zeros((num_frames, BODY_SIZE, width))
+    body_valid = np.zeros((num_frames, BODY_SIZE), dtype=bool)
+    hands = {side: (np.zeros((num_frames, HAND_POINTS, width)), np.zeros((num_frames, HAND_POINTS), dtype=bool))
+             for side in ("left", "right")}
+    for frame_index, (frame, person_index) in enumerate(zip(frames, main)):
+        if person_index < 0:
+            continue
+        person = frame.people[person_index]
+        pose = getattr(person, f"pose_{dims}")
+        if pose is not None:
+            if len(pose) != BODY_POINTS[body]:
+                raise ReadError(frame.path, f"people[{person_index}].pose_keypoints_{dims}",
+                                f"expected {BODY_POINTS[body]} keypoints ({body}) like the other frames, got {len(pose)}")
+            for target, source in enumerate(_BODY_INDEX[body]):
+                if source >= 0:
+                    body_points[frame_index, target] = pose[source, :width]
+                    body_valid[frame_index, target] = pose[source, -1] > min_confidence
+        for side in ("left", "right"):
+            hand = getattr(person, f"hand_{side}_{dims}")
+            if hand is not None:
+                hands[side][0][frame_index] = hand[:, :width]
+                hands[side][1][frame_index] = hand[:, -1] > min_confidence
+    points, valid = assemble_wholebody(body_points, body_valid, *hands["left"], *hands["right"])
+    if use_3d:
+        joints = points * float(scale_3d)  # type: ignore[arg-type]
+    else:
+        joints, valid = lift_wholebody(points, valid, depth, depth_key, str(directory))  # type: ignore[arg-type]
+    if body == "coco18":
+        fill_midpoint(joints, valid, PELVIS, _RIGHT_HIP, _LEFT_HIP)
+    numbers = np.array([number for number, _ in numbered], dtype=np.float64)
+    return make_sequence(
+        directory.name,
+        joints[:, None],
+        valid[:, None],
+        frame_time=numbers / fps if fps else numbers,
+        label=label,
+        source_file=str(directory),
+    )
+
+
+def _body_format(frames: list[OpenPoseFrame], body: str) -> str:
+    counts = {
+        len(points)
+        for frame in frames
+        for person in frame.people
+        for points in (person.pose_2d, person.pose_3d)
+        if points is not None
+    }
+    if body != "auto":
+        if body not in BODY_POINTS:
+            raise ValueError(f"body must be 'auto', 'body25' or 'coco18', got {body!r}")
+        return body
+    if len(counts) > 1:
+        raise ReadError(frames[0].path.parent, "", f"mixes body formats ({sorted(counts)} keypoints); expected one of BODY_25 (25) or COCO-18 (18)")
+    count = counts.pop() if counts else 25
+    return "body25" if count == 25 else "coco18"
+
+
+def _use_3d(frames: list[OpenPoseFrame], variant: str) -> bool:
+    has_3d = any(person.pose_3d is not None for frame in frames for person in frame.people)
+    if variant == "auto":
+        return has_3d
+    if variant == "3d":
+        if not has_3d:
+            raise ReadError(frames[0].path.parent, "", "variant '3d' was asked for but no frame has pose_keypoints_3d")
+        return True
+    if variant == "2d":
+        return False
+    raise ValueError(f"variant must be 'auto', '2d' or '3d', got {variant!r}")
+
+
+def read_openpose(
+    path: str | Path,
+    *,
+    variant: Literal["auto", "2d", "3d"] = "auto",
+    body: Literal["auto", "body25", "coco18"] = "auto",
+    depth: str | Path | None = None,
+    intrinsics: Any = None,
+    depth_scale: float = 0.001,
+    body_window: int = 5,
+    hand_window: int = 5,
+    body_rule: str = "median",
+    hand_rule: str = "min",
+    scale_3d: float | None = None,
+    min_confidence: float = 0.0,
+    fps: float | None = None,
+    gate: float = 1.0,
+    class_names: tuple[str, ...] | list[str] = (),
+    labels: dict[str, str] | None = None,
+) -> SourceData:
+    """OpenPose JSON sequences as a lazy ``wholebody`` stream (M=1).
+
+    path: a directory of frames (one sequence) or a directory of such directories (one sequence each).
+    depth, intrinsics (cx, cy, fx, fy), depth_scale, *_window, *_rule: how 2D keypoints are lifted
+    (``data_tools.lift``); with several sequences the depth for sequence X is ``depth/X.npy`` or ``depth/X/``.
+    labels: sequence name -> class name (one of ``class_names``); sequences without one get label -1.
+    """
+    root = require_dir(path, "OpenPose JSON frames (or of sequence directories)")
+    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
+    class_names = tuple(class_names)
+    labels = dict(labels or {})
+    for name, class_name in labels.items():
+        if class_name not in class_names:
+            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
+    if any(file.suffix == ".json" for file in root.iterdir()):
+        directories, single = [root], True
+    else:
+        directories, single = sorted(entry for entry in root.iterdir() if entry.is_dir()), False
+        if not directories:
+            raise ReadError(root, "", "no OpenPose .json frames and no sequence directories")
+    failures: list[tuple[str, str]] = []
+
+    def read_one(directory: Path) -> Sequence:
+        label = class_names.index(labels[directory.name]) if directory.name in labels else -1
+        return openpose_sequence(
+            directory, variant=variant, body=body, depth=source, depth_key=None if single else directory.name,
+            scale_3d=scale_3d, min_confidence=min_confidence, fps=fps, gate=gate, label=label,
+        )
+
+    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
+                       source=f"data_tools.readers.openpose: {root}")
+    return SourceData(info=info, sequences=collect(directories, read_one, failures), failures=failures)
