@@ -1,0 +1,139 @@
+"""Evaluation metrics on hand-computed cases, Scores integrity, saving/loading, confusion plots."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from jaxshift import plots
+from jaxshift.evaluate import (
+    Scores,
+    ScoresError,
+    compute_metrics,
+    load_scores,
+    save_scores,
+    write_metrics_json,
+    write_scores_csv,
+)
+
+CLASSES = ("A", "B", "C", "D")
+
+
+def _scores(rows: list[list[float]], labels: list[int], name: str = "net") -> Scores:
+    return Scores([f"s{i}" for i in range(len(rows))], labels, np.array(rows, np.float32), CLASSES, name)
+
+
+def test_metrics_hand_computed() -> None:
+    # s0: label A, A best -> rank 0.   s1: label B, order C > B -> rank 1.
+    # s2: label C, order A > D > C -> rank 2.   s3: label D, D ties with A (A wins the tie) -> rank 1.
+    # s4: label A, order B > C > D > A -> rank 3.
+    scores = _scores(
+        [
+            [0.7, 0.1, 0.1, 0.1],
+            [0.1, 0.3, 0.5, 0.1],
+            [0.4, 0.05, 0.25, 0.3],
+            [0.4, 0.1, 0.1, 0.4],
+            [0.1, 0.4, 0.3, 0.2],
+        ],
+        [0, 1, 2, 3, 0],
+    )
+    metrics = compute_metrics(scores, topk=(1, 2, 3, 4, 5))
+    assert metrics.num_samples == 5
+    assert metrics.topk == {1: 1 / 5, 2: 3 / 5, 3: 4 / 5, 4: 1.0, 5: 1.0}
+    expected = np.zeros((4, 4), np.int64)
+    for true, predicted in [(0, 0), (1, 2), (2, 0), (3, 0), (0, 1)]:
+        expected[true, predicted] += 1
+    np.testing.assert_array_equal(metrics.confusion, expected)
+    np.testing.assert_allclose(metrics.per_class_accuracy, [0.5, 0.0, 0.0, 0.0])
+    assert metrics.mean_class_accuracy == pytest.approx(0.125)
+    # The tie rule of top-k is argmax's: top-1 hits are exactly the confusion diagonal.
+    assert metrics.top1 * metrics.num_samples == np.trace(metrics.confusion)
+
+
+def test_per_class_accuracy_is_nan_for_absent_class_and_mean_skips_it() -> None:
+    scores = _scores([[0.9, 0.1, 0.0, 0.0], [0.2, 0.8, 0.0, 0.0], [0.6, 0.4, 0.0, 0.0]], [0, 1, 1])
+    metrics = compute_metrics(scores)
+    assert metrics.per_class_accuracy[0] == 1.0 and metrics.per_class_accuracy[1] == 0.5
+    assert np.isnan(metrics.per_class_accuracy[2:]).all()
+    assert metrics.mean_class_accuracy == pytest.approx(0.75)
+    assert metrics.to_dict()["per_class_accuracy"]["C"] is None
+    # K = 4 < 5: top-5 counts every sample.
+    assert metrics.top(5) == 1.0
+    with pytest.raises(KeyError, match="top-2 was not computed"):
+        metrics.top(2)
+
+
+def test_empty_scores_give_nan_not_a_crash() -> None:
+    empty = Scores(np.array([], str), np.array([], np.int64), np.zeros((0, 4), np.float32), CLASSES, "none")
+    metrics = compute_metrics(empty)
+    assert metrics.num_samples == 0 and np.isnan(metrics.top1)
+
+
+def test_scores_refuse_bad_input() -> None:
+    with pytest.raises(ScoresError, match=r"2 duplicate sample ids: 'a', 'b'"):
+        Scores(["a", "b", "a", "b"], [0, 0, 0, 0], np.full((4, 4), 0.25), CLASSES, "dup")
+    with pytest.raises(ScoresError, match=r"scores must be \(N, K\) = \(2, 4\), got \(2, 3\)"):
+        Scores(["a", "b"], [0, 0], np.full((2, 3), 0.3), CLASSES)
+    with pytest.raises(ScoresError, match=r"sample 'b' has label 4; expected 0..3"):
+        Scores(["a", "b"], [0, 4], np.full((2, 4), 0.25), CLASSES)
+    with pytest.raises(ScoresError, match=r"sample 'a' has non-finite scores"):
+        Scores(["a"], [0], np.array([[np.nan, 0, 0, 0]]), CLASSES)
+
+
+def test_select_reorders_by_id_and_names_missing_ids() -> None:
+    scores = _scores([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]], [0, 1, 2])
+    picked = scores.select(["s2", "s0"])
+    np.testing.assert_array_equal(picked.labels, [2, 0])
+    np.testing.assert_array_equal(picked.scores[0], [0, 0, 1, 0])
+    with pytest.raises(ScoresError, match=r"2 of 3 requested sample ids are missing: 'x', 'y'"):
+        scores.select(["s1", "x", "y"])
+    np.testing.assert_array_equal(scores.contains(["s1", "zz"]), [True, False])
+
+
+def test_save_load_and_csv_round_trip(tmp_path) -> None:
+    scores = _scores([[0.7, 0.1, 0.1, 0.1], [0.1, 0.3, 0.5, 0.1]], [0, 1], name="body")
+    loaded = load_scores(save_scores(scores, tmp_path / "body.npz"))
+    assert loaded.name == "body" and loaded.class_names == CLASSES
+    np.testing.assert_array_equal(loaded.sample_ids, scores.sample_ids)
+    np.testing.assert_array_equal(loaded.scores, scores.scores)
+    with open(write_scores_csv(scores, tmp_path / "body.csv")) as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0][:4] == ["sample_id", "label", "predicted", "correct"]
+    assert rows[2][:4] == ["s1", "B", "C", "0"]
+    report = json.loads(write_metrics_json(compute_metrics(scores), tmp_path / "m.json").read_text())
+    assert report["topk"]["1"] == 0.5
+    with pytest.raises(ScoresError, match="no such scores file"):
+        load_scores(tmp_path / "absent.npz")
+    np.savez(tmp_path / "other.npz", pred_score=np.zeros((1, 4)))
+    with pytest.raises(ScoresError, match=r"other.npz: not a jaxshift scores file, missing keys"):
+        load_scores(tmp_path / "other.npz")
+
+
+def test_confusion_csv_and_png_with_matplotlib(tmp_path) -> None:
+    pytest.importorskip("matplotlib")
+    confusion = np.array([[3, 1, 0, 0], [0, 2, 0, 0], [0, 0, 0, 1], [0, 0, 0, 4]])
+    stream = io.StringIO()
+    files = plots.save_confusion(confusion, CLASSES, tmp_path / "cm", title="body", notice_stream=stream)
+    assert files.png is not None and files.png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert stream.getvalue() == ""
+    with open(files.csv) as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0] == ["true \\ predicted", "A", "B", "C", "D"]
+    assert rows[1] == ["A", "3", "1", "0", "0"]
+
+
+def test_confusion_without_matplotlib_writes_csv_and_one_notice(tmp_path, monkeypatch) -> None:
+    # None in sys.modules makes every import of matplotlib raise ImportError, installed or not.
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    stream = io.StringIO()
+    files = plots.save_confusion(np.eye(4, dtype=int), CLASSES, tmp_path / "cm", notice_stream=stream)
+    assert files.png is None and not (tmp_path / "cm.png").exists()
+    assert files.csv.exists()
+    assert stream.getvalue() == plots.MATPLOTLIB_NOTICE + "\n"
+    with pytest.raises(ValueError, match=r"confusion matrix must be \(4, 4\), got \(3, 3\)"):
+        plots.save_confusion(np.eye(3), CLASSES, tmp_path / "bad")

@@ -1,0 +1,258 @@
+"""Score fusion: the mmaction2 golden files, id alignment, the simplex grid search, Algorithm 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from jaxshift import fusion
+from jaxshift.evaluate import Scores, compute_metrics
+from jaxshift.fusion import FusionError, HandRuleWeights
+
+CLASSES = ("PICK", "PLACE", "WAVE", "REST")
+REST = 3
+
+
+def _load_mmaction2(stream: str) -> Scores:
+    data = np.load(shared_path("data", "fusion_scores_mmaction2", f"{stream}_scores.npz"))
+    # The two files list the same 60 samples in the same order (one per class, README); the
+    # position is their only identity, so it becomes the id here, once, for both streams.
+    ids = [f"mmaction2-{row:02d}" for row in range(len(data["gt_label"]))]
+    names = tuple(f"ntu120-{k:03d}" for k in range(data["pred_score"].shape[1]))
+    return Scores(ids, data["gt_label"], data["pred_score"], names, stream)
+
+
+def test_mmaction2_equal_weight_joint_bone_fusion_reproduces_documented_accuracy() -> None:
+    joint, bone = _load_mmaction2("joint"), _load_mmaction2("bone")
+    # mmaction2's --coefficients 1.0 1.0 is the same argmax as our normalised 0.5 / 0.5.
+    fused = compute_metrics(fusion.fuse([joint, bone], [0.5, 0.5]))
+    assert fused.num_samples == 60
+    assert fused.top(1) * 60 == pytest.approx(56)  # documented Top 1 Accuracy: 0.9333
+    assert fused.top(5) * 60 == pytest.approx(59)  # documented Top 5 Accuracy: 0.9833
+    assert compute_metrics(joint).top(1) * 60 == pytest.approx(55)  # README: joint alone 0.9167
+    assert compute_metrics(bone).top(1) * 60 == pytest.approx(56)  # README: bone alone 0.9333
+    # Our mean class accuracy averages over the classes that have samples: 56/60.
+    assert fused.mean_class_accuracy == pytest.approx(56 / 60)
+    # mmaction2's 0.9180 averages over the union of true and predicted labels; the same number
+    # follows from our confusion matrix, which shows the matrix itself is right.
+    confusion = fused.confusion
+    used = (confusion.sum(axis=0) > 0) | (confusion.sum(axis=1) > 0)
+    recall = np.diag(confusion)[used] / np.maximum(confusion.sum(axis=1)[used], 1)
+    assert round(float(recall.mean()), 4) == 0.9180
+
+
+def _planted_samples(optimum: tuple[float, ...], *, margin: float = 0.04, offset: int = 0) -> list[np.ndarray]:
+    """Per network, (S, 4) scores whose fusion is all-correct (label 0) only for weights within
+    ``margin`` of ``optimum`` in every coordinate: each sample is one half-space constraint
+    sum_n w_n g_n > 0 (w_i > optimum_i - margin, or w_i < optimum_i + margin, using sum w = 1)."""
+    count = len(optimum)
+    directions = []
+    for i, target in enumerate(optimum):
+        unit = np.eye(count)[i]
+        directions.append(unit - (target - margin))
+        directions.append((target + margin) - unit)
+    epsilon = 0.05
+    per_network = []
+    for network in range(count):
+        rows = [[0.4 + epsilon * g[network], 0.4, 0.2 - epsilon * g[network], 0.0] for g in directions]
+        per_network.append(np.array(rows, np.float32))
+    return per_network
+
+
+def _as_scores(per_network: list[np.ndarray], names: tuple[str, ...], prefix: str = "s") -> list[Scores]:
+    count = len(per_network[0])
+    ids = [f"{prefix}{row}" for row in range(count)]
+    return [Scores(ids, np.zeros(count, np.int64), scores, CLASSES, name) for scores, name in zip(per_network, names)]
+
+
+def test_grid_search_finds_planted_weights() -> None:
+    networks = _as_scores(_planted_samples((0.2, 0.3, 0.5)), ("body", "left", "right"))
+    result = fusion.grid_search(networks, step=0.05)
+    assert result.best_weights == (0.2, 0.3, 0.5)
+    assert result.best_top1 == 1.0 and result.num_best == 1
+    assert len(result.grid) == 231  # C(20 + 2, 2)
+    two = _as_scores(_planted_samples((0.7, 0.3), margin=0.004), ("body", "hands"))
+    assert fusion.grid_search(two, step=0.01).best_weights == pytest.approx((0.7, 0.3))
+
+
+def test_grid_accuracies_equal_fuse_then_metrics_at_every_point() -> None:
+    rng = np.random.default_rng(7)
+    ids = [f"r{i}" for i in range(40)]
+    labels = rng.integers(0, 4, size=40)
+    networks = [Scores(ids, labels, rng.dirichlet(np.ones(4), size=40), CLASSES, f"n{k}") for k in range(3)]
+    result = fusion.grid_search(networks, step=0.1)
+    for point, weights in enumerate(result.grid):
+        metrics = compute_metrics(fusion.fuse(networks, weights.astype(np.float64) / weights.sum()), topk=(1, 3))
+        assert result.correct[point] == round(metrics.top(1) * 40)
+        assert result.correct_secondary[point] == round(metrics.top(3) * 40)
+
+
+def test_simplex_grid() -> None:
+    grid = fusion.simplex_grid(3, 0.01)
+    assert grid.shape == (5151, 3)
+    np.testing.assert_allclose(grid.sum(axis=1), 1.0, atol=1e-6)
+    assert len({tuple(np.round(row * 100).astype(int)) for row in grid}) == 5151
+    np.testing.assert_array_equal(fusion.simplex_grid(2, 0.5), [[0, 1], [0.5, 0.5], [1, 0]])
+    with pytest.raises(FusionError, match="does not divide 1 evenly"):
+        fusion.simplex_grid(2, 0.03)
+    with pytest.raises(FusionError, match="use a larger step"):
+        fusion.simplex_grid(6, 0.01)
+
+
+def test_misaligned_ids_are_refused_with_counts_and_examples() -> None:
+    body = Scores(["a", "b", "c", "d", "e"], [0] * 5, np.full((5, 4), 0.25), CLASSES, "body")
+    hands = Scores(["a", "b", "c", "x"], [0] * 4, np.full((4, 4), 0.25), CLASSES, "hands")
+    with pytest.raises(FusionError) as error:
+        fusion.fuse([body, hands], [0.5, 0.5])
+    message = str(error.value)
+    assert "6 ids in all" in message
+    assert "'body' lacks 1 of them: 'x'" in message
+    assert "'hands' lacks 2 of them: 'd', 'e'" in message
+    with pytest.raises(FusionError, match="sample ids differ"):
+        fusion.grid_search([body, hands], step=0.5)
+    # Reordered but equal sets are aligned by id, not refused.
+    shuffled = body.select(["e", "d", "c", "b", "a"]).renamed("body2")
+    assert fusion.align([body, shuffled])[1].sample_ids.tolist() == ["a", "b", "c", "d", "e"]
+    # The intersection is available on purpose.
+    common = fusion.intersect([body, hands])
+    assert [s.sample_ids.tolist() for s in common] == [["a", "b", "c"]] * 2
+
+
+def test_fusion_refuses_bad_weights_labels_and_class_names() -> None:
+    one = Scores(["a", "b"], [0, 1], np.full((2, 4), 0.25), CLASSES, "one")
+    two = Scores(["a", "b"], [0, 2], np.full((2, 4), 0.25), CLASSES, "two")
+    with pytest.raises(FusionError, match=r"labels disagree between 'one' and 'two' for 1 samples, e.g. 'b'"):
+        fusion.fuse([one, two], [0.5, 0.5])
+    with pytest.raises(FusionError, match=r"weights must sum to 1"):
+        fusion.fuse([one, one.renamed("copy")], [0.5, 0.6])
+    with pytest.raises(FusionError, match=r"expected 2 weights, got 3"):
+        fusion.fuse([one, one.renamed("copy")], [0.2, 0.3, 0.5])
+    with pytest.raises(FusionError, match=r">= 0"):
+        fusion.fuse([one, one.renamed("copy")], [1.5, -0.5])
+    other = Scores(["a", "b"], [0, 1], np.full((2, 3), 1 / 3), ("x", "y", "z"), "other")
+    with pytest.raises(FusionError, match="class names differ"):
+        fusion.fuse([one, other], [0.5, 0.5])
+    with pytest.raises(FusionError, match="distinct names"):
+        fusion.fuse([one, one], [0.5, 0.5])
+
+
+# ---------------------------------------------------------------------------------------------
+# Algorithm 1
+
+
+def _row(best: int, second: int | None = None) -> list[float]:
+    """Scores (4,) peaked at ``best`` (0.6), ``second`` next (0.3)."""
+    row = [0.1 / 3] * 4 if second is None else [0.05] * 4
+    row[best] = 0.6
+    if second is not None:
+        row[second] = 0.3
+    total = sum(row)
+    return [value / total for value in row]
+
+
+def _hand_rule_world() -> tuple[Scores, Scores, Scores, dict[str, str]]:
+    """One sample per branch. Labels are all PICK (0) unless noted.
+
+    body predicts via _row; a hand row is given only where that hand is valid.
+    """
+    samples = {
+        # id: (label, body, left or None, right or None, expected case)
+        "both-left-rest": (
+            1, [0.4, 0.45, 0.1, 0.05], [0.45, 0.0, 0.0, 0.55], [0.45, 0.5, 0.0, 0.05], "both_valid/left_resting"
+        ),
+        "both-right-rest": (0, _row(0), _row(2, 0), _row(REST), "both_valid/right_resting"),
+        "both-active": (0, _row(0), _row(2), _row(0), "both_valid/active"),
+        "both-rest-both": (3, _row(REST), _row(REST), _row(REST), "both_valid/active"),
+        "left-rest": (0, _row(0), _row(REST), None, "left_valid/left_resting"),
+        "left-rest-body-rest": (3, _row(REST), _row(REST), None, "left_valid/active"),
+        "left-active": (0, _row(0), _row(1), None, "left_valid/active"),
+        "right-rest": (2, _row(2), None, _row(REST), "right_valid/right_resting"),
+        "right-active": (0, _row(0), None, _row(2), "right_valid/active"),
+        "no-hand": (0, _row(0), None, None, "no_hand_valid"),
+    }
+    body_ids = list(samples)
+    left_ids = [s for s in body_ids if samples[s][2] is not None] + ["left-without-body"]
+    right_ids = [s for s in body_ids if samples[s][3] is not None]
+    labels = {s: samples[s][0] for s in body_ids} | {"left-without-body": 0}
+    body = Scores(body_ids, [labels[s] for s in body_ids], [samples[s][1] for s in body_ids], CLASSES, "body")
+    left = Scores(
+        left_ids, [labels[s] for s in left_ids],
+        [samples[s][2] for s in left_ids[:-1]] + [_row(0)], CLASSES, "left",
+    )
+    right = Scores(right_ids, [labels[s] for s in right_ids], [samples[s][3] for s in right_ids], CLASSES, "right")
+    return body, left, right, {s: samples[s][4] for s in body_ids}
+
+
+def test_algorithm1_sorts_every_branch() -> None:
+    body, left, right, expected = _hand_rule_world()
+    cases = fusion.hand_rule_cases(body, left, right)
+    assert "no-hand" not in cases.sample_ids.tolist()  # default: the thesis's extended set
+    assert cases.excluded == {"hand_valid_without_body": 1, "no_hand_valid": 1}
+    assert dict(zip(cases.sample_ids.tolist(), cases.case_names().tolist())) == {
+        s: case for s, case in expected.items() if s != "no-hand"
+    }
+    kept = fusion.hand_rule_cases(body, left, right, no_hand_valid="body")
+    assert dict(zip(kept.sample_ids.tolist(), kept.case_names().tolist()))["no-hand"] == "no_hand_valid"
+    assert kept.excluded["no_hand_valid"] == 0
+
+
+def test_algorithm1_fuses_each_branch_with_its_weights() -> None:
+    body, left, right, _ = _hand_rule_world()
+    weights = HandRuleWeights()
+    fused = fusion.hand_rule_fuse(fusion.hand_rule_cases(body, left, right, no_hand_valid="body"), weights)
+    b, lh, rh = (dict(zip(s.sample_ids.tolist(), s.scores)) for s in (body, left, right))
+    expect = {
+        "both-left-rest": 0.5 * b["both-left-rest"] + 0.5 * rh["both-left-rest"],  # left hand dropped
+        "both-right-rest": 0.6 * b["both-right-rest"] + 0.4 * lh["both-right-rest"],  # right hand dropped
+        "both-active": 0.358 * b["both-active"] + 0.284 * lh["both-active"] + 0.358 * rh["both-active"],
+        "both-rest-both": 0.358 * b["both-rest-both"] + 0.284 * lh["both-rest-both"] + 0.358 * rh["both-rest-both"],
+        "left-rest": b["left-rest"],
+        "left-rest-body-rest": 0.6 * b["left-rest-body-rest"] + 0.4 * lh["left-rest-body-rest"],
+        "left-active": 0.6 * b["left-active"] + 0.4 * lh["left-active"],
+        "right-rest": b["right-rest"],
+        "right-active": 0.5 * b["right-active"] + 0.5 * rh["right-active"],
+        "no-hand": b["no-hand"],
+    }
+    got = dict(zip(fused.sample_ids.tolist(), fused.scores))
+    assert set(got) == set(expect)
+    for sample_id, scores in expect.items():
+        np.testing.assert_allclose(got[sample_id], scores, rtol=1e-6, err_msg=sample_id)
+    # Dropping the resting left hand is what makes this sample right: with all three networks
+    # PICK (the resting hand's second choice) would win over the true PLACE.
+    assert fused.predictions[fused.sample_ids.tolist().index("both-left-rest")] == 1
+    all_three = 0.358 * b["both-left-rest"] + 0.284 * lh["both-left-rest"] + 0.358 * rh["both-left-rest"]
+    assert np.argmax(all_three) == 0
+
+
+def test_algorithm1_refuses_unknown_rest_class_and_label_mismatch() -> None:
+    body, left, right, _ = _hand_rule_world()
+    with pytest.raises(FusionError, match="rest class 'IDLE' is not a class of 'body'"):
+        fusion.hand_rule_cases(body, left, right, rest_class="IDLE")
+    wrong = Scores(right.sample_ids, (right.labels + 1) % 4, right.scores, CLASSES, "right")
+    with pytest.raises(FusionError, match="labels disagree between 'body' and 'right'"):
+        fusion.hand_rule_cases(body, left, wrong)
+
+
+def test_algorithm1_search_finds_planted_weights_per_combination() -> None:
+    both = _planted_samples((0.2, 0.3, 0.5))  # body, left, right on samples with both hands
+    only_left = _planted_samples((0.7, 0.3))  # body, left
+    only_right = _planted_samples((0.4, 0.6))  # body, right
+    ids = lambda prefix, count: [f"{prefix}{i}" for i in range(count)]  # noqa: E731
+    body = Scores(
+        ids("both", 6) + ids("left", 4) + ids("right", 4), np.zeros(14, np.int64),
+        np.concatenate([both[0], only_left[0], only_right[0]]), CLASSES, "body",
+    )
+    left = Scores(ids("both", 6) + ids("left", 4), np.zeros(10, np.int64), np.concatenate([both[1], only_left[1]]),
+                  CLASSES, "left")
+    right = Scores(ids("both", 6) + ids("right", 4), np.zeros(10, np.int64),
+                   np.concatenate([both[2], only_right[1]]), CLASSES, "right")
+    cases = fusion.hand_rule_cases(body, left, right)
+    assert cases.counts()["both_valid/active"] == 6
+    weights, results = fusion.hand_rule_search(cases, step=0.05)
+    assert weights.body_left_right == pytest.approx((0.2, 0.3, 0.5))
+    assert weights.body_left == pytest.approx((0.7, 0.3))
+    assert weights.body_right == pytest.approx((0.4, 0.6))
+    assert all(result.best_top1 == 1.0 for result in results.values())
+    assert compute_metrics(fusion.hand_rule_fuse(cases, weights)).top1 == 1.0
+    assert compute_metrics(fusion.hand_rule_fuse(cases, HandRuleWeights())).top1 < 1.0
