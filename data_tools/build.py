@@ -1,0 +1,331 @@
+"""Build training datasets, one per joint group, from a raw dataset or a reader source.
+
+``python -m data_tools.build CONFIG.yaml [--set key=value ...]`` (or :func:`build_datasets` /
+:func:`build_from_yaml` from Python). The YAML describes::
+
+    source:                    # a jaxshift dataset file (format: dataset, the default) ...
+      path: data/synthetic/hrc_wholebody.h5
+    # source: {format: nw_ucla, path: ../shared/data/nw_ucla/all_sqe, options: {...}}  ... or a reader
+    output: data/hrc_{group}.h5   # {group} is replaced by each group name
+    groups: [wholebody, body, hands, left_hand, right_hand]
+    preprocess: {num_frames: 32, min_complete_frames: 3, normalize: body_frame}
+    splits:
+      subjects: {kind: leave_subjects_out}
+    exclude_classes: []        # e.g. [A051, ..., A060] for the 50 single-person NTU classes
+
+Every output sample has ``num_frames`` frames, is complete and in the body frame (see
+data_tools.preprocess). Sequences that cannot be used are dropped and counted per group and
+reason; bad source files are skipped by the reader and listed. The summary at the end lists both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections import Counter
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from data_tools.preprocess import (
+    InvalidSequence,
+    PreprocessConfig,
+    PreprocessError,
+    group_layout,
+    preprocess,
+    reference_joints,
+)
+from data_tools.splits import SplitConfig, apply_split, single_person_classes, summarize
+from jaxshift.config import ConfigError, load_yaml, merge, parse_override
+from jaxshift.dataset import META_FIELDS, DatasetError, DatasetInfo, Sequence, open_dataset, write_dataset
+from jaxshift.progress import Progress
+from jaxshift.skeleton import get_layout
+
+# Messages of PreprocessError start "sample 'id': frame N: "; without that prefix they count as one reason.
+_SAMPLE_PREFIX = re.compile(r"^sample '.*?': (frame \d+: )?")
+
+
+class BuildError(ValueError):
+    """A build that cannot start or finish; the message names the config field or file."""
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """Where the raw sequences come from.
+
+    format: ``dataset`` for a jaxshift dataset file, else a name in ``data_tools.readers.READERS``.
+    options: keyword arguments of that reader.
+    """
+
+    path: str
+    format: str = "dataset"
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """A build: one source, one output file per joint group.
+
+    output: path of the output; ``{group}`` is replaced by the group name (required for > 1 group).
+    groups: joint groups of the source layout (its own name = all joints), e.g. wholebody, body.
+    splits: split name -> how to compute it from the samples' subject / camera / setup.
+    exclude_classes: classes removed before anything else, by name or NTU action id (``A051``);
+        the remaining labels are renumbered in order.
+    keep_source_splits: also store the splits a source defines itself (e.g. PYSKL pickles).
+    limit: read at most this many source sequences (quick trials).
+    """
+
+    source: SourceConfig
+    output: str
+    groups: tuple[str, ...] = ("wholebody",)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    splits: dict[str, SplitConfig] = field(default_factory=dict)
+    exclude_classes: tuple[str, ...] = ()
+    keep_source_splits: bool = True
+    limit: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.groups:
+            raise ValueError("groups: give at least one joint group")
+        if len(set(self.groups)) != len(self.groups):
+            raise ValueError(f"groups: {list(self.groups)} names a group twice")
+        if len(self.groups) > 1 and "{group}" not in self.output:
+            raise ValueError(f"output '{self.output}' must contain {{group}} when building {len(self.groups)} groups")
+        if self.limit is not None and self.limit < 1:
+            raise ValueError(f"limit must be >= 1, got {self.limit}")
+
+    def output_path(self, group: str) -> Path:
+        return Path(self.output.replace("{group}", group))
+
+
+@dataclass
+class GroupResult:
+    """What one group's build produced."""
+
+    group: str
+    layout: str
+    path: Path
+    kept: int = 0
+    dropped: Counter = field(default_factory=Counter)
+    split_counts: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+@dataclass
+class BuildResult:
+    """The outcome of :func:`build_datasets`.
+
+    read: sequences the source delivered; excluded: those removed by ``exclude_classes``.
+    failures: (file, message) of bad source files skipped; skipped: (file, reason) left out on purpose.
+    """
+
+    groups: dict[str, GroupResult]
+    read: int = 0
+    excluded: int = 0
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+
+    def summary(self, *, max_listed: int = 20) -> str:
+        lines = [f"read {self.read} sequences" + (f", {self.excluded} removed by exclude_classes" if self.excluded else "")]
+        for result in self.groups.values():
+            dropped = sum(result.dropped.values())
+            lines.append(f"  {result.group:<11} {result.kept:>6} kept  {dropped:>6} dropped  -> {result.path}")
+            for reason, count in result.dropped.most_common():
+                lines.append(f"      dropped {count:>6}: {reason}")
+            for split, counts in result.split_counts.items():
+                parts = ", ".join(f"{subset or 'unused'} {count}" for subset, count in sorted(counts.items()))
+                lines.append(f"      split {split}: {parts}")
+        lines.append(f"bad files skipped: {len(self.failures)}")
+        for path, message in self.failures[:max_listed]:
+            lines.append(f"  {message}" if path in message else f"  {path}: {message}")
+        if len(self.failures) > max_listed:
+            lines.append(f"  ... and {len(self.failures) - max_listed} more")
+        if self.skipped:
+            reasons = Counter(reason for _, reason in self.skipped)
+            lines.append(f"files left out on purpose: {len(self.skipped)}")
+            for reason, count in reasons.most_common():
+                lines.append(f"  {count:>6}: {reason}")
+        return "\n".join(lines)
+
+
+@dataclass
+class _Source:
+    info: DatasetInfo
+    sequences: Iterator[Sequence]
+    total: int | None
+    failures: list[tuple[str, str]]
+    skipped: list[tuple[str, str]]
+    splits: dict[str, dict[str, str]]
+
+
+def _open_source(config: SourceConfig) -> _Source:
+    if config.format == "dataset":
+        if config.options:
+            raise BuildError(f"source.options: a dataset source takes no options, got {sorted(config.options)}")
+        dataset = open_dataset(config.path)
+
+        def stream() -> Iterator[Sequence]:
+            with dataset:
+                yield from dataset
+
+        return _Source(dataset.info, stream(), len(dataset), [], [], dict(_stored_splits(dataset)))
+    try:
+        from data_tools.readers import get_reader
+    except ImportError as error:  # the readers package is a sibling module; say so instead of a traceback
+        raise BuildError(f"source.format '{config.format}': data_tools.readers cannot be imported ({error})") from None
+    try:
+        reader = get_reader(config.format)
+    except KeyError as error:
+        raise BuildError(f"source.format: {error.args[0]}; or 'dataset' for a jaxshift dataset file") from None
+    source = reader(config.path, **config.options)
+    return _Source(
+        source.info,
+        iter(source.sequences),
+        None,
+        source.failures,
+        getattr(source, "skipped", []),
+        dict(getattr(source, "splits", {}) or {}),
+    )
+
+
+def _stored_splits(dataset: Any) -> Iterator[tuple[str, dict[str, str]]]:
+    for name, values in dataset.splits.items():
+        yield name, dict(zip(dataset.sample_ids.tolist(), values.tolist()))
+
+
+def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: Any = None) -> BuildResult:
+    """Run the build ``config`` describes and write one dataset per group; returns what happened.
+
+    Raises BuildError (or the reader's / schema's error) when the build cannot start; sequences
+    that cannot be used never raise, they are counted in the result.
+    """
+    source = _open_source(config.source)
+    layout = get_layout(source.info.layout)
+    targets = {}
+    for group in config.groups:
+        try:
+            targets[group] = group_layout(layout, group)
+        except KeyError as error:
+            raise BuildError(f"groups: {error.args[0]}") from None
+    try:
+        reference_joints(layout, config.preprocess.normalize)
+    except PreprocessError as error:
+        raise BuildError(f"preprocess.normalize: {error}") from None
+    class_names = source.info.class_names
+    relabel: dict[int, int] | None = None
+    if config.exclude_classes:
+        try:
+            kept_labels = single_person_classes(class_names, config.exclude_classes)
+        except ValueError as error:
+            raise BuildError(f"exclude_classes: {error}") from None
+        relabel = {old: new for new, old in enumerate(kept_labels)}
+        class_names = tuple(class_names[old] for old in kept_labels)
+
+    result = BuildResult(
+        groups={
+            group: GroupResult(group, targets[group].name, config.output_path(group)) for group in config.groups
+        },
+        failures=source.failures,
+        skipped=source.skipped,
+    )
+    samples: dict[str, list[Sequence]] = {group: [] for group in config.groups}
+    total = source.total if config.limit is None or source.total is None else min(source.total, config.limit)
+    with Progress(total, "build", unit="seq", stream=stream, enabled=show_progress) as bar:
+        for sequence in source.sequences:
+            if config.limit is not None and result.read >= config.limit:
+                break
+            result.read += 1
+            if relabel is not None:
+                if sequence.label not in relabel:
+                    result.excluded += 1
+                    bar.update(1, bad_files=len(source.failures))
+                    continue
+                sequence = _with_label(sequence, relabel[sequence.label])
+            for group in config.groups:
+                try:
+                    samples[group].append(preprocess(sequence, layout, group, config.preprocess))
+                except InvalidSequence as error:
+                    result.groups[group].dropped[error.reason] += 1
+                except PreprocessError as error:
+                    result.groups[group].dropped[_SAMPLE_PREFIX.sub("", str(error))] += 1
+            bar.update(1, bad_files=len(source.failures))
+
+    for group, group_samples in samples.items():
+        group_result = result.groups[group]
+        group_result.kept = len(group_samples)
+        splits = _splits_for(config, group_samples, source.splits)
+        group_result.split_counts = {name: summarize(values) for name, values in splits.items()}
+        info = DatasetInfo(
+            layout=targets[group].name,
+            num_persons=source.info.num_persons,
+            class_names=class_names,
+            source=(
+                f"data_tools.build group '{group}' of {source.info.layout} from "
+                f"{config.source.format} {config.source.path}; T={config.preprocess.num_frames}, "
+                f"normalize={config.preprocess.normalize}, reference={config.preprocess.reference}; "
+                f"upstream: {source.info.source}"
+            ),
+        )
+        write_dataset(group_result.path, group_samples, info, {name: list(values) for name, values in splits.items()})
+    return result
+
+
+def _with_label(sequence: Sequence, label: int) -> Sequence:
+    return replace(sequence, label=label)
+
+
+def _splits_for(
+    config: BuildConfig, samples: list[Sequence], source_splits: dict[str, dict[str, str]]
+) -> dict[str, np.ndarray]:
+    meta = {name: np.array([getattr(s, name) for s in samples], dtype=np.int64) for name in META_FIELDS}
+    splits: dict[str, np.ndarray] = {}
+    if config.keep_source_splits:
+        for name, assignment in source_splits.items():
+            splits[name] = np.array([assignment.get(s.sample_id, "") for s in samples], dtype=str)
+    for name, split in config.splits.items():
+        splits[name] = apply_split(split, meta)
+    return splits
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> BuildConfig:
+    """Load and validate a build config; ``overrides`` are ``key=value`` strings (``--set``)."""
+    merged: dict = {}
+    for text in overrides or []:
+        merged = merge(merged, parse_override(text))
+    return load_yaml(BuildConfig, path, merged or None)
+
+
+def build_from_yaml(path: str | Path, overrides: list[str] | None = None, *, show_progress: bool = True) -> BuildResult:
+    """``python -m data_tools.build`` as a function (used by experiments.reproduce)."""
+    return build_datasets(load_config(path, overrides), show_progress=show_progress)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m data_tools.build",
+        description="Build fixed-length, complete, body-frame datasets (one per joint group) from a raw "
+        "jaxshift dataset or a reader source, as a YAML config describes (see docs/data.md).",
+    )
+    parser.add_argument("config", help="build config YAML, e.g. data_tools/configs/hrc_groups.yaml")
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a config value, e.g. --set source.path=../shared/data/nw_ucla/all_sqe (repeatable)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        result = build_from_yaml(args.config, args.overrides, show_progress=not args.quiet)
+    except (ConfigError, BuildError, DatasetError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except ValueError as error:  # a reader's ReadError for the source as a whole (e.g. no such folder)
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(result.summary())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
