@@ -1,0 +1,279 @@
+"""COCO-WholeBody 133-keypoint predictions (MMPose, OpenPifPaf) -> ``wholebody``.
+
+Keypoint index ranges: 0-16 COCO body, 17-22 feet, 23-90 face, 91-111 left hand, 112-132 right hand
+(hands in OpenPose order). COCO has no neck and no mid-hip: jaxshift's neck and pelvis are the midpoints
+of the two shoulders and of the two hips, taken after lifting (so they are exact 3D midpoints), and
+missing unless both joints are there.
+
+Accepted files (one sequence per file; ``read_coco_wholebody`` takes a file or a directory of them):
+
+* MMPose JSON: ``[{"frame_id": n, "instances": [{"keypoints": [[x, y]] * 133, "keypoint_scores": [s] * 133}]}]``
+* OpenPifPaf video JSON lines: one ``{"frame": n, "predictions": [{"keypoints": [x, y, c] * 133}]}`` per line
+* pose-format ``.npz`` exports (``data``, ``mask``, ``confidence``, components BODY/FACE/LEFT_HAND/RIGHT_HAND)
+
+All are 2D pixels, so the reader needs depth images and intrinsics (``data_tools.lift``); without them
+it is an error. A keypoint with score <= ``min_confidence`` is missing. With several people per frame the
+main person is chosen by ``keypoints.track_main_person``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+
+from data_tools.readers.common import ReadError, SourceData, collect, load_json, number_array
+from data_tools.readers.keypoints import (
+    BODY_SIZE,
+    NECK,
+    PELVIS,
+    assemble_wholebody,
+    depth_source,
+    fill_midpoint,
+    lift_wholebody,
+    need_depth,
+    track_main_person,
+)
+
+NUM_KEYPOINTS = 133
+LEFT_HAND = slice(91, 112)
+RIGHT_HAND = slice(112, 133)
+# jaxshift body order -> COCO index (-1: inferred midpoint).
+_BODY_INDEX = (0, -1, 6, 8, 10, 5, 7, 9, -1, 12, 14, 16, 11, 13, 15)
+_LEFT_SHOULDER, _RIGHT_SHOULDER, _LEFT_HIP, _RIGHT_HIP = 5, 2, 12, 9  # in jaxshift body order
+_NPZ_COMPONENTS = (("BODY", 23), ("FACE", 68), ("LEFT_HAND", 21), ("RIGHT_HAND", 21))
+
+# people[t] = [(keypoints (133, 2), scores (133,)), ...]
+Frames = list[list[tuple[np.ndarray, np.ndarray]]]
+
+
+def read_coco_wholebody_file(path: str | Path) -> tuple[np.ndarray, Frames]:
+    """Frame numbers (T,) and the people of every frame, from any accepted file."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        return _read_npz(path)
+    text_start = _first_text(path)
+    if text_start == "[":
+        return _read_mmpose(path, load_json(path))
+    return _read_openpifpaf_lines(path)
+
+
+def _first_text(path: Path) -> str:
+    try:
+        head = path.read_bytes()[:4096].lstrip()
+    except OSError as error:
+        raise ReadError(path, "", f"cannot read the file ({error.strerror or error})") from None
+    if not head:
+        raise ReadError(path, "line 1", "the file is empty; expected COCO-WholeBody predictions")
+    return chr(head[0])
+
+
+def _read_mmpose(path: Path, document: Any) -> tuple[np.ndarray, Frames]:
+    if not isinstance(document, list) or not document:
+        raise ReadError(path, "top level", "expected a non-empty list of frames {frame_id, instances}")
+    numbers, frames = [], []
+    for index, frame in enumerate(document):
+        where = f"frame {index} (list item {index})"
+        if not isinstance(frame, dict) or "instances" not in frame:
+            raise ReadError(path, where, "expected an object with 'instances'")
+        number = frame.get("frame_id", index)
+        if isinstance(number, bool) or not isinstance(number, int):
+            raise ReadError(path, f"{where}.frame_id", f"expected an integer, got {number!r:.40}")
+        instances = frame["instances"]
+        if not isinstance(instances, list):
+            raise ReadError(path, f"{where}.instances", "expected a list")
+        people = []
+        for person, instance in enumerate(instances):
+            at = f"{where}.instances[{person}]"
+            if not isinstance(instance, dict):
+                raise ReadError(path, at, "expected an object with 'keypoints' and 'keypoint_scores'")
+            points = number_array(instance.get("keypoints"), path, f"{at}.keypoints", "keypoints")
+            scores = number_array(instance.get("keypoint_scores"), path, f"{at}.keypoint_scores", "keypoint scores")
+            if points.shape != (NUM_KEYPOINTS, 2):
+                raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} [x, y] pairs, got shape {points.shape}")
+            if scores.shape != (NUM_KEYPOINTS,):
+                raise ReadError(path, f"{at}.keypoint_scores", f"expected {NUM_KEYPOINTS} scores, got shape {scores.shape}")
+            people.append((points, scores))
+        numbers.append(number)
+        frames.append(people)
+    return _ordered(path, numbers, frames)
+
+
+def _read_openpifpaf_lines(path: Path) -> tuple[np.ndarray, Frames]:
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as error:
+        raise ReadError(path, "", f"cannot read the file as UTF-8 text ({error})") from None
+    numbers, frames = [], []
+    for line_number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        where = f"line {line_number}"
+        try:
+            record = json.loads(line, parse_constant=_no_constant)
+        except (json.JSONDecodeError, ValueError) as error:
+            raise ReadError(path, where, f"expected one JSON object per line ({error})") from None
+        if not isinstance(record, dict) or "predictions" not in record:
+            raise ReadError(path, where, "expected an object {frame, predictions}")
+        number = record.get("frame", len(frames))
+        if isinstance(number, bool) or not isinstance(number, int):
+            raise ReadError(path, f"{where}.frame", f"expected an integer, got {number!r:.40}")
+        predictions = record["predictions"]
+        if not isinstance(predictions, list):
+            raise ReadError(path, f"{where}.predictions", "expected a list")
+        people = []
+        for person, prediction in enumerate(predictions):
+            at = f"{where}.predictions[{person}]"
+            if not isinstance(prediction, dict):
+                raise ReadError(path, at, "expected an object with 'keypoints'")
+            flat = number_array(prediction.get("keypoints"), path, f"{at}.keypoints", "keypoints")
+            if flat.shape != (NUM_KEYPOINTS * 3,):
+                raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} x, y, c triples, got {flat.size} values")
+            triples = flat.reshape(NUM_KEYPOINTS, 3)
+            people.append((triples[:, :2], triples[:, 2]))
+        numbers.append(number)
+        frames.append(people)
+    if not frames:
+        raise ReadError(path, "line 1", "no frames; expected OpenPifPaf JSON lines {frame, predictions}")
+    return _ordered(path, numbers, frames)
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"'{name}' is not a finite number")
+
+
+def _read_npz(path: Path) -> tuple[np.ndarray, Frames]:
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {key: archive[key] for key in ("data", "confidence", "components", "component_sizes")}
+            mask = archive["mask"] if "mask" in archive.files else None
+    except KeyError as error:
+        raise ReadError(path, "", f"missing array {error}; expected a pose-format export (data, confidence, components, component_sizes)") from None
+    except (OSError, ValueError) as error:
+        raise ReadError(path, "", f"not a readable .npz ({error})") from None
+    components = tuple(zip((str(name) for name in arrays["components"]), (int(size) for size in arrays["component_sizes"])))
+    if components != _NPZ_COMPONENTS:
+        raise ReadError(path, "components", f"expected COCO-WholeBody components {_NPZ_COMPONENTS}, got {components}")
+    data, confidence = arrays["data"], arrays["confidence"]
+    if data.ndim != 4 or data.shape[2] != NUM_KEYPOINTS or data.shape[3] < 2 or confidence.shape != data.shape[:3]:
+        raise ReadError(path, "data", f"expected (T, P, {NUM_KEYPOINTS}, 2) data and (T, P, {NUM_KEYPOINTS}) confidence, got {data.shape} and {confidence.shape}")
+    if np.isinf(data).any():
+        frame = int(np.argwhere(np.isinf(data))[0, 0])
+        raise ReadError(path, f"frame {frame}", "infinite coordinate; expected finite numbers (NaN or mask for missing)")
+    missing = ~np.isfinite(data[..., :2]).all(axis=-1) | ~np.isfinite(confidence)
+    if mask is not None:
+        missing |= mask.astype(bool)
+    scores = np.where(missing, 0.0, confidence)
+    frames = [[(data[t, p, :, :2].astype(np.float64), scores[t, p].astype(np.float64)) for p in range(data.shape[1])]
+              for t in range(data.shape[0])]
+    return np.arange(len(frames), dtype=np.float64), frames
+
+
+def _ordered(path: Path, numbers: list[int], frames: Frames) -> tuple[np.ndarray, Frames]:
+    for previous, number in zip(numbers, numbers[1:]):
+        if number <= previous:
+            raise ReadError(path, f"frame {number}", f"frame numbers must increase; {number} follows {previous}")
+    return np.asarray(numbers, dtype=np.float64), frames
+
+
+def coco_wholebody_sequence(
+    path: str | Path,
+    *,
+    depth: Any,
+    depth_key: str | None = None,
+    min_confidence: float = 0.0,
+    fps: float | None = None,
+    gate: float = 1.0,
+    label: int = -1,
+) -> Sequence:
+    """One predictions file -> a ``wholebody`` Sequence (M=1), lifted with ``depth`` (a DepthSource)."""
+    path = Path(path)
+    numbers, frames = read_coco_wholebody_file(path)
+    if depth is None:
+        raise need_depth(path, "COCO-WholeBody keypoints")
+    body_only = [[(points[:17], scores[:17] > min_confidence) for points, scores in people] for people in frames]
+    main = track_main_person(body_only, gate=gate)
+    num_frames = len(frames)
+    body = np.zeros((num_frames, BODY_SIZE, 2))
+    body_valid = np.zeros((num_frames, BODY_SIZE), dtype=bool)
+    left = np.zeros((num_frames, 21, 2))
+    left_valid = np.zeros((num_frames, 21), dtype=bool)
+    right = np.zeros((num_frames, 21, 2))
+    right_valid = np.zeros((num_frames, 21), dtype=bool)
+    for frame, person in enumerate(main):
+        if person < 0:
+            continue
+        points, scores = frames[frame][person]
+        seen = scores > min_confidence
+        for target, source in enumerate(_BODY_INDEX):
+            if source >= 0:
+                body[frame, target], body_valid[frame, target] = points[source], seen[source]
+        left[frame], left_valid[frame] = points[LEFT_HAND], seen[LEFT_HAND]
+        right[frame], right_valid[frame] = points[RIGHT_HAND], seen[RIGHT_HAND]
+    uv, valid = assemble_wholebody(body, body_valid, left, left_valid, right, right_valid)
+    joints, mask = lift_wholebody(uv, valid, depth, depth_key, str(path))
+    fill_midpoint(joints, mask, NECK, _LEFT_SHOULDER, _RIGHT_SHOULDER)
+    fill_midpoint(joints, mask, PELVIS, _LEFT_HIP, _RIGHT_HIP)
+    return make_sequence(
+        path.stem,
+        joints[:, None],
+        mask[:, None],
+        frame_time=numbers / fps if fps else numbers,
+        label=label,
+        source_file=str(path),
+    )
+
+
+def read_coco_wholebody(
+    path: str | Path,
+    *,
+    depth: str | Path | None = None,
+    intrinsics: Any = None,
+    depth_scale: float = 0.001,
+    body_window: int = 5,
+    hand_window: int = 5,
+    body_rule: str = "median",
+    hand_rule: str = "min",
+    min_confidence: float = 0.0,
+    fps: float | None = None,
+    gate: float = 1.0,
+    class_names: tuple[str, ...] | list[str] = (),
+    labels: dict[str, str] | None = None,
+) -> SourceData:
+    """COCO-WholeBody prediction files (a file, or a directory of .json/.jsonl/.npz files) as a lazy
+    ``wholebody`` stream (M=1). Depth options as in ``read_openpose``; with several files the depth of
+    file X is ``depth/X.npy`` or ``depth/X/`` (X = file name without suffix)."""
+    root = Path(path)
+    if root.is_dir():
+        files = sorted(file for file in root.iterdir() if file.suffix in (".json", ".jsonl", ".npz") and file.is_file())
+        if not files:
+            raise ReadError(root, "", "no .json, .jsonl or .npz prediction files in the directory")
+        single = False
+    elif root.is_file():
+        files, single = [root], True
+    else:
+        raise ReadError(root, "", "no such file or directory")
+    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
+    if source is None:
+        raise need_depth(root, "COCO-WholeBody keypoints")
+    class_names = tuple(class_names)
+    labels = dict(labels or {})
+    for name, class_name in labels.items():
+        if class_name not in class_names:
+            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
+    failures: list[tuple[str, str]] = []
+
+    def read_one(file: Path) -> Sequence:
+        label = class_names.index(labels[file.stem]) if file.stem in labels else -1
+        return coco_wholebody_sequence(
+            file, depth=source, depth_key=None if single else file.stem,
+            min_confidence=min_confidence, fps=fps, gate=gate, label=label,
+        )
+
+    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
+                       source=f"data_tools.readers.coco_wholebody: {root}")
+    return SourceData(info=info, sequences=collect(files, read_one, failures), failures=failures)

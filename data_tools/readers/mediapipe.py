@@ -1,0 +1,258 @@
+"""MediaPipe Holistic landmarks (33 pose + 21 + 21 hands) from pose-format ``.npz`` exports -> ``wholebody``.
+
+The export holds ``data`` (T, P, J, 3), ``mask`` (True = missing), ``confidence``, ``components``,
+``component_sizes``, ``point_names`` ("COMPONENT/POINT"), ``dims`` (canvas width, height) and ``fps``.
+Joints are looked up by name, so reduced exports (e.g. 8 upper-body pose points) work and the absent
+joints are missing. pose-format stores every component as (x * width, y * height, z): image landmarks
+become pixels, and the metric ``POSE_WORLD_LANDMARKS`` come out scaled by the canvas too, which the
+reader undoes (world = (x / width, y / height, z), metres, origin between the hips).
+
+Mapping: head = NOSE; neck = midpoint of the shoulders; pelvis = midpoint of the hips; shoulders,
+elbows, wrists, hips, knees, ankles by name (MediaPipe's LEFT/RIGHT are the person's); hands =
+``OPENPOSE_HAND_POINTS`` of LEFT/RIGHT_HAND_LANDMARKS (same 21-point order as OpenPose).
+
+Coordinates (``coordinates``):
+
+* ``"world"``: body from POSE_WORLD_LANDMARKS. Holistic has no metric hand landmarks; with
+  ``hands="scaled"`` each hand keeps its image-space shape relative to its own wrist (pixels, z * width)
+  scaled to metres by the frame's least-squares (x, y) scale between image pose and world pose, and
+  is placed with its wrist on the world pose wrist (an approximation: the scale is the body's);
+  ``hands="missing"`` leaves them missing instead.
+* ``"depth"``: image landmarks (pixels) lifted with depth images (``data_tools.lift``), as for OpenPose.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+
+from data_tools.readers.common import ReadError, SourceData, collect
+from data_tools.readers.keypoints import (
+    NECK,
+    PELVIS,
+    assemble_wholebody,
+    depth_source,
+    fill_midpoint,
+    lift_wholebody,
+    need_depth,
+    track_main_person,
+)
+
+POSE = "POSE_LANDMARKS"
+WORLD = "POSE_WORLD_LANDMARKS"
+HANDS = {"left": "LEFT_HAND_LANDMARKS", "right": "RIGHT_HAND_LANDMARKS"}
+HAND_NAMES = (
+    "WRIST", "THUMB_CMC", "THUMB_MCP", "THUMB_IP", "THUMB_TIP",
+    "INDEX_FINGER_MCP", "INDEX_FINGER_PIP", "INDEX_FINGER_DIP", "INDEX_FINGER_TIP",
+    "MIDDLE_FINGER_MCP", "MIDDLE_FINGER_PIP", "MIDDLE_FINGER_DIP", "MIDDLE_FINGER_TIP",
+    "RING_FINGER_MCP", "RING_FINGER_PIP", "RING_FINGER_DIP", "RING_FINGER_TIP",
+    "PINKY_MCP", "PINKY_PIP", "PINKY_DIP", "PINKY_TIP",
+)
+# jaxshift body order -> MediaPipe pose landmark name (None: inferred midpoint).
+BODY_NAMES = (
+    "NOSE", None, "RIGHT_SHOULDER", "RIGHT_ELBOW", "RIGHT_WRIST", "LEFT_SHOULDER", "LEFT_ELBOW", "LEFT_WRIST",
+    None, "RIGHT_HIP", "RIGHT_KNEE", "RIGHT_ANKLE", "LEFT_HIP", "LEFT_KNEE", "LEFT_ANKLE",
+)
+_LEFT_SHOULDER, _RIGHT_SHOULDER, _LEFT_HIP, _RIGHT_HIP = 5, 2, 12, 9
+_LEFT_WRIST, _RIGHT_WRIST = 7, 4
+_REQUIRED = ("data", "confidence", "point_names", "dims")
+
+
+class HolisticExport:
+    """A pose-format Holistic export: named points with coordinates, validity and canvas size."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                missing = [key for key in _REQUIRED if key not in archive.files]
+                if missing:
+                    raise ReadError(path, "", f"missing arrays {missing}; expected a pose-format export with {list(_REQUIRED)}")
+                self.data = archive["data"].astype(np.float64)
+                confidence = archive["confidence"]
+                mask = archive["mask"].astype(bool) if "mask" in archive.files else np.zeros(confidence.shape, bool)
+                names = [str(name) for name in archive["point_names"]]
+                dims = archive["dims"]
+                self.fps = float(archive["fps"]) if "fps" in archive.files else None
+        except (OSError, ValueError) as error:
+            raise ReadError(path, "", f"not a readable .npz ({error})") from None
+        if self.data.ndim != 4 or self.data.shape[-1] != 3 or confidence.shape != self.data.shape[:3]:
+            raise ReadError(path, "data", f"expected (T, P, J, 3) data and (T, P, J) confidence, got {self.data.shape} and {confidence.shape}")
+        if mask.shape != confidence.shape:
+            raise ReadError(path, "mask", f"expected shape {confidence.shape}, got {mask.shape}")
+        if len(names) != self.data.shape[2]:
+            raise ReadError(path, "point_names", f"expected {self.data.shape[2]} names, got {len(names)}")
+        if self.data.shape[0] == 0:
+            raise ReadError(path, "data", "the export has no frames")
+        if np.isinf(self.data).any():
+            frame = int(np.argwhere(np.isinf(self.data))[0, 0])
+            raise ReadError(path, f"frame {frame}", "infinite coordinate; expected finite numbers (NaN or mask for missing)")
+        if dims.shape[0] < 2 or dims[0] <= 0 or dims[1] <= 0:
+            raise ReadError(path, "dims", f"expected the canvas width and height (> 0), got {dims.tolist()}")
+        self.width, self.height = float(dims[0]), float(dims[1])
+        self.valid = ~mask & (confidence > 0) & np.isfinite(self.data).all(axis=-1)
+        self.index = {name: position for position, name in enumerate(names)}
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.data.shape[0])
+
+    def has(self, component: str) -> bool:
+        return any(name.startswith(component + "/") for name in self.index)
+
+    def points(self, component: str, names: tuple[str | None, ...], person: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T, len(names), 3) coordinates and (T, len(names)) validity of the chosen person; a name that is
+        None or absent from the export is invalid."""
+        frames = np.arange(self.num_frames)
+        points = np.zeros((self.num_frames, len(names), 3))
+        valid = np.zeros((self.num_frames, len(names)), dtype=bool)
+        chosen = np.maximum(person, 0)
+        for target, name in enumerate(names):
+            position = self.index.get(f"{component}/{name}") if name else None
+            if position is None:
+                continue
+            points[:, target] = self.data[frames, chosen, position]
+            valid[:, target] = self.valid[frames, chosen, position] & (person >= 0)
+        return points, valid
+
+
+def _main_person(export: HolisticExport) -> np.ndarray:
+    if export.data.shape[1] == 1:
+        return np.zeros(export.num_frames, dtype=np.int64)
+    positions = [position for name, position in export.index.items() if name.startswith(POSE + "/")]
+    people = [[(export.data[t, p, positions, :2], export.valid[t, p, positions]) for p in range(export.data.shape[1])]
+              for t in range(export.num_frames)]
+    return np.asarray(track_main_person(people), dtype=np.int64)
+
+
+def _hand_to_world(
+    export: HolisticExport, person: np.ndarray, side: str, world: np.ndarray, world_valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One hand (T, 21, 3) in world metres: its image-space shape relative to its own wrist, scaled per frame
+    by the least-squares (x, y) scale from image pose to world pose, placed at the world pose wrist."""
+    image_body, image_valid = export.points(POSE, BODY_NAMES, person)
+    hand, hand_valid = export.points(HANDS[side], HAND_NAMES, person)
+    # Hand z is relative to the hand's own wrist, in units of the normalised width: times width it is pixels.
+    hand = hand * np.array([1.0, 1.0, export.width])
+    wrist = _LEFT_WRIST if side == "left" else _RIGHT_WRIST
+    result = np.zeros_like(hand)
+    valid = np.zeros_like(hand_valid)
+    for frame in range(export.num_frames):
+        both = image_valid[frame] & world_valid[frame]
+        if both.sum() < 3 or not (world_valid[frame, wrist] and hand_valid[frame, 0]):
+            continue
+        # x, y only: the image pose's z is a coarse relative depth, its x, y are precise pixels.
+        source = image_body[frame, both, :2] - image_body[frame, both, :2].mean(axis=0)
+        target = world[frame, both, :2] - world[frame, both, :2].mean(axis=0)
+        denominator = float((source**2).sum())
+        if denominator <= 0:
+            continue
+        scale = float((source * target).sum()) / denominator
+        result[frame] = world[frame, wrist] + scale * (hand[frame] - hand[frame, 0])
+        valid[frame] = hand_valid[frame]
+    return result, valid
+
+
+def mediapipe_sequence(
+    path: str | Path,
+    *,
+    coordinates: Literal["world", "depth"] = "world",
+    hands: Literal["scaled", "missing"] = "scaled",
+    depth: Any = None,
+    depth_key: str | None = None,
+    label: int = -1,
+) -> Sequence:
+    """One Holistic export -> a ``wholebody`` Sequence (M=1); frame_time from the export's fps."""
+    path = Path(path)
+    export = HolisticExport(path)
+    if not export.has(POSE):
+        raise ReadError(path, "point_names", f"no {POSE} points; expected a MediaPipe Holistic export")
+    person = _main_person(export)
+    if coordinates == "world":
+        if not export.has(WORLD):
+            raise ReadError(path, "point_names", f"no {WORLD}: this export has only image landmarks; read it with "
+                            "coordinates='depth' and depth images (options 'depth', 'intrinsics')")
+        body, body_valid = export.points(WORLD, BODY_NAMES, person)
+        body = body / np.array([export.width, export.height, 1.0])
+        fill_midpoint(body, body_valid, NECK, _LEFT_SHOULDER, _RIGHT_SHOULDER)
+        fill_midpoint(body, body_valid, PELVIS, _LEFT_HIP, _RIGHT_HIP)
+        if hands == "scaled":
+            left = _hand_to_world(export, person, "left", body, body_valid)
+            right = _hand_to_world(export, person, "right", body, body_valid)
+        elif hands == "missing":
+            left = right = (np.zeros((export.num_frames, 21, 3)), np.zeros((export.num_frames, 21), dtype=bool))
+        else:
+            raise ValueError(f"hands must be 'scaled' or 'missing', got {hands!r}")
+        joints, mask = assemble_wholebody(body, body_valid, *left, *right)
+    elif coordinates == "depth":
+        if depth is None:
+            raise need_depth(path, "MediaPipe image landmarks")
+        body, body_valid = export.points(POSE, BODY_NAMES, person)
+        left = export.points(HANDS["left"], HAND_NAMES, person)
+        right = export.points(HANDS["right"], HAND_NAMES, person)
+        uv, valid = assemble_wholebody(body[..., :2], body_valid, left[0][..., :2], left[1], right[0][..., :2], right[1])
+        joints, mask = lift_wholebody(uv, valid, depth, depth_key, str(path))
+        fill_midpoint(joints, mask, NECK, _LEFT_SHOULDER, _RIGHT_SHOULDER)
+        fill_midpoint(joints, mask, PELVIS, _LEFT_HIP, _RIGHT_HIP)
+    else:
+        raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
+    frames = np.arange(export.num_frames, dtype=np.float64)
+    return make_sequence(
+        path.stem,
+        joints[:, None],
+        mask[:, None],
+        frame_time=frames / export.fps if export.fps else frames,
+        label=label,
+        source_file=str(path),
+    )
+
+
+def read_mediapipe(
+    path: str | Path,
+    *,
+    coordinates: Literal["world", "depth"] = "world",
+    hands: Literal["scaled", "missing"] = "scaled",
+    depth: str | Path | None = None,
+    intrinsics: Any = None,
+    depth_scale: float = 0.001,
+    body_window: int = 5,
+    hand_window: int = 5,
+    body_rule: str = "median",
+    hand_rule: str = "min",
+    class_names: tuple[str, ...] | list[str] = (),
+    labels: dict[str, str] | None = None,
+) -> SourceData:
+    """Holistic ``.npz`` exports (a file or a directory of them, one sequence each) as a lazy ``wholebody``
+    stream (M=1). Depth options as in ``read_openpose`` (used with ``coordinates="depth"``)."""
+    root = Path(path)
+    if root.is_dir():
+        files = sorted(file for file in root.glob("*.npz") if file.is_file())
+        if not files:
+            raise ReadError(root, "", "no .npz exports in the directory")
+        single = False
+    elif root.is_file():
+        files, single = [root], True
+    else:
+        raise ReadError(root, "", "no such file or directory")
+    if coordinates not in ("world", "depth"):
+        raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
+    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
+    class_names = tuple(class_names)
+    labels = dict(labels or {})
+    for name, class_name in labels.items():
+        if class_name not in class_names:
+            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
+    failures: list[tuple[str, str]] = []
+
+    def read_one(file: Path) -> Sequence:
+        label = class_names.index(labels[file.stem]) if file.stem in labels else -1
+        return mediapipe_sequence(file, coordinates=coordinates, hands=hands, depth=source,
+                                  depth_key=None if single else file.stem, label=label)
+
+    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
+                       source=f"data_tools.readers.mediapipe: {root} (coordinates={coordinates})")
+    return SourceData(info=info, sequences=collect(files, read_one, failures), failures=failures)
