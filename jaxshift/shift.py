@@ -1,0 +1,271 @@
+"""The two shift operators of Shift-GCN, with backward passes that are gathers, never scatter-adds.
+
+Both work in jaxshift's compute layout ``(C, V, B, T)``: channels first, then joints, the batch
+(persons folded in, ``b = n*M + m``) and frames innermost. On CPU that layout keeps the spatial
+shift a copy of contiguous rows and lets XLA fuse batch norm around it without transposes.
+
+* :func:`spatial_shift` - the non-local spatial shift, a static permutation of the (channel, joint)
+  rows. Its VJP applies the inverse permutation (also a gather) instead of autodiff's scatter-add.
+* :func:`temporal_shift` - the adaptive temporal shift: per-channel learnable positions, bilinear
+  sampling at ``(t*stride + ypos (+0.5 if strided), v + xpos)``, zero padding, floor semantics.
+  Its VJP computes the exact adjoint with dynamic slices, and the position gradient either by the
+  original CUDA extension's rule (``gradient="reference"``: ypos gets ``0.01*sign(raw)``, or
+  ``1e-4`` where ``raw == 0``; xpos gets 0) or as the true gradient (``gradient="autodiff"``).
+
+xpos is computed exactly (a second, joint-axis interpolation), so the op reproduces the original
+for any position values, including the op-level fixture's non-trivial xpos. In a model trained with
+the reference rule xpos stays about 1e-8 and the joint-axis pass changes outputs by ~1e-8 relative.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache, partial
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+ShiftGradient = Literal["reference", "autodiff"]
+SHIFT_GRADIENTS: tuple[str, ...] = ("reference", "autodiff")
+
+# The original extension's constraint step (applyShiftConstraint).
+REFERENCE_STEP = 0.01
+REFERENCE_ZERO_STEP = 1e-4
+
+
+# ---------------------------------------------------------------------------------------------
+# Spatial shift: static permutation of (channel, joint) rows
+# ---------------------------------------------------------------------------------------------
+
+def original_shift_in(num_joints: int, channels: int) -> np.ndarray:
+    """The original ``shift_in`` buffer: ``[v*C + c] = ((v + c) mod V)*C + c``. Shape (V*C,), int64."""
+    v, c = np.meshgrid(np.arange(num_joints), np.arange(channels), indexing="ij")
+    return (((v + c) % num_joints) * channels + c).reshape(-1).astype(np.int64)
+
+
+def original_shift_out(num_joints: int, channels: int) -> np.ndarray:
+    """The original ``shift_out`` buffer: ``[v*D + d] = ((v - d) mod V)*D + d``. Shape (V*D,), int64."""
+    v, d = np.meshgrid(np.arange(num_joints), np.arange(channels), indexing="ij")
+    return (((v - d) % num_joints) * channels + d).reshape(-1).astype(np.int64)
+
+
+def channel_major_permutation(original_index: np.ndarray, num_joints: int, channels: int) -> np.ndarray:
+    """Re-express an original (joint-major, ``v*C + c``) gather index in the channel-major ``c*V + v`` order.
+
+    Returns ``perm`` with ``out_rows = in_rows[perm]`` for rows ordered ``c*V + v``. Raises if the
+    index is not a permutation that keeps each channel in place (the only kind Shift-GCN uses).
+    """
+    index = np.asarray(original_index, dtype=np.int64).reshape(num_joints, channels)
+    source_joint, source_channel = np.divmod(index, channels)
+    if not np.array_equal(source_channel, np.broadcast_to(np.arange(channels), index.shape)):
+        raise ValueError("spatial shift index moves values across channels; Shift-GCN's never does")
+    perm = (np.arange(channels)[:, None] * num_joints + source_joint.T).reshape(-1)
+    if not np.array_equal(np.sort(perm), np.arange(perm.size)):
+        raise ValueError("spatial shift index is not a permutation")
+    return perm
+
+
+@lru_cache(maxsize=None)
+def _permutation_op(perm_bytes: bytes, size: int):
+    perm = np.frombuffer(perm_bytes, dtype=np.int64)
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(size)
+    perm_i32 = perm.astype(np.int32)
+    inverse_i32 = inverse.astype(np.int32)
+
+    def gather(rows: jax.Array, index: np.ndarray) -> jax.Array:
+        return jnp.take(rows, index, axis=0, mode="clip", unique_indices=True)
+
+    @jax.custom_vjp
+    def permute(rows: jax.Array) -> jax.Array:
+        return gather(rows, perm_i32)
+
+    def forward(rows):
+        return gather(rows, perm_i32), None
+
+    def backward(_, grad):
+        # out[i] = in[perm[i]]  =>  grad_in[j] = grad_out[inverse[j]]: a gather, not a scatter-add.
+        return (gather(grad, inverse_i32),)
+
+    permute.defvjp(forward, backward)
+    return permute
+
+
+def spatial_shift(x: jax.Array, perm: np.ndarray) -> jax.Array:
+    """Permute the (channel, joint) rows of ``x: (C, V, B, T)``: ``out[c, v] = x[rows][perm[c*V + v]]``.
+
+    ``perm`` is static (numpy, from :func:`channel_major_permutation`); the VJP is the inverse gather.
+    """
+    channels, joints = x.shape[:2]
+    perm = np.asarray(perm, dtype=np.int64)
+    if perm.shape != (channels * joints,):
+        raise ValueError(f"permutation has shape {perm.shape}, expected ({channels * joints},) for x {x.shape}")
+    rows = x.reshape(channels * joints, -1)
+    return _permutation_op(perm.tobytes(), perm.size)(rows).reshape(x.shape)
+
+
+# ---------------------------------------------------------------------------------------------
+# Temporal shift: per-channel linear interpolation along one axis, then the other
+# ---------------------------------------------------------------------------------------------
+
+def _window_length(length_out: int, stride: int) -> int:
+    # Positions read for output 0..L_out-1: k + t*stride and k + t*stride + 1.
+    return stride * (length_out - 1) + 2
+
+
+def _split_position(position: jax.Array, length_in: int, window: int) -> tuple[jax.Array, jax.Array]:
+    """floor and fraction of per-channel positions; integer part clamped to where every tap is padding anyway."""
+    # Clamping in float first keeps huge positions from overflowing the int cast; a clamped
+    # channel reads only zero padding, so its fraction does not matter.
+    limited = jnp.clip(position, -window - 1.0, length_in + 1.0)
+    low = jnp.floor(limited)
+    fraction = limited - low
+    start = jnp.clip(low.astype(jnp.int32), -window, length_in)
+    return start, fraction
+
+
+def _windows(x: jax.Array, start: jax.Array, axis: int, window: int) -> jax.Array:
+    """Per channel c (axis 0), ``x[c]`` along ``axis`` read at ``start[c] + j`` for j < window, zero outside."""
+    length_in = x.shape[axis]
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (window, window)
+    padded = jnp.pad(x, pad)
+    inner_axis = axis - 1  # the channel axis is mapped away by vmap
+    return jax.vmap(lambda row, s: lax.dynamic_slice_in_dim(row, s + window, window, axis=inner_axis))(padded, start)
+
+
+def _taps(window_values: jax.Array, axis: int, length_out: int, stride: int) -> tuple[jax.Array, jax.Array]:
+    """The low and high interpolation taps of every output position from the read windows."""
+    if stride == 1:
+        low = lax.slice_in_dim(window_values, 0, length_out, axis=axis)
+        high = lax.slice_in_dim(window_values, 1, length_out + 1, axis=axis)
+        return low, high
+    # stride 2: the window is exactly 2*L_out long, pairs (2t, 2t+1) are the two taps of output t.
+    shape = window_values.shape[:axis] + (length_out, 2) + window_values.shape[axis + 1:]
+    paired = window_values.reshape(shape)
+    return lax.index_in_dim(paired, 0, axis + 1, keepdims=False), lax.index_in_dim(paired, 1, axis + 1, keepdims=False)
+
+
+def _untaps(grad_low: jax.Array, grad_high: jax.Array, axis: int, stride: int) -> jax.Array:
+    """Adjoint of :func:`_taps`: the gradient of the read window (static pads/reshapes, no scatter)."""
+    if stride == 1:
+        pad_low = [(0, 0)] * grad_low.ndim
+        pad_high = [(0, 0)] * grad_low.ndim
+        pad_low[axis] = (0, 1)
+        pad_high[axis] = (1, 0)
+        return jnp.pad(grad_low, pad_low) + jnp.pad(grad_high, pad_high)
+    paired = jnp.stack([grad_low, grad_high], axis=axis + 1)
+    return paired.reshape(grad_low.shape[:axis] + (2 * grad_low.shape[axis],) + grad_low.shape[axis + 1:])
+
+
+def _unwindows(window_grad: jax.Array, start: jax.Array, axis: int, length_in: int) -> jax.Array:
+    """Adjoint of :func:`_windows`: ``grad_x[c, i] = window_grad[c, i - start[c]]`` (zero outside), a dynamic slice."""
+    pad = [(0, 0)] * window_grad.ndim
+    pad[axis] = (length_in, length_in)
+    padded = jnp.pad(window_grad, pad)
+    inner_axis = axis - 1
+    return jax.vmap(lambda row, s: lax.dynamic_slice_in_dim(row, length_in - s, length_in, axis=inner_axis))(
+        padded, start
+    )
+
+
+def _broadcast_channel(values: jax.Array, ndim: int) -> jax.Array:
+    return values.reshape((-1,) + (1,) * (ndim - 1))
+
+
+def _shift_axis(x: jax.Array, position: jax.Array, axis: int, stride: int):
+    """Interpolate ``x`` along ``axis`` at ``t*stride + position[c]``; returns (out, residuals for backward)."""
+    length_in = x.shape[axis]
+    length_out = length_in // stride
+    window = _window_length(length_out, stride)
+    start, fraction = _split_position(position, length_in, window)
+    low, high = _taps(_windows(x, start, axis, window), axis, length_out, stride)
+    weight = _broadcast_channel(fraction.astype(x.dtype), x.ndim)
+    out = low * (1 - weight) + high * weight
+    return out, (start, weight, low, high)
+
+
+def _shift_axis_backward(grad: jax.Array, residuals, axis: int, stride: int, length_in: int):
+    """Returns (grad_x, per-element d out/d position products summed later)."""
+    start, weight, low, high = residuals
+    window_grad = _untaps(grad * (1 - weight), grad * weight, axis, stride)
+    grad_x = _unwindows(window_grad, start, axis, length_in)
+    position_terms = grad * (high - low)
+    return grad_x, position_terms
+
+
+def _sum_per_channel(values: jax.Array) -> jax.Array:
+    return values.reshape(values.shape[0], -1).sum(axis=1)
+
+
+def _forward(x, xpos, ypos, stride):
+    # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
+    y_effective = ypos + 0.5 if stride != 1 else ypos
+    frames, frame_res = _shift_axis(x, y_effective, axis=3, stride=stride)
+    out, joint_res = _shift_axis(frames, xpos, axis=1, stride=1)
+    return out, (frame_res, joint_res, x.shape)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _temporal_shift(x, xpos, ypos, stride: int, gradient: str):
+    return _forward(x, xpos, ypos, stride)[0]
+
+
+def _temporal_shift_fwd(x, xpos, ypos, stride, gradient):
+    out, residuals = _forward(x, xpos, ypos, stride)
+    return out, (residuals, xpos, ypos)
+
+
+def _temporal_shift_bwd(stride, gradient, saved, grad):
+    (frame_res, joint_res, x_shape), xpos, ypos = saved
+    grad_frames, joint_terms = _shift_axis_backward(grad, joint_res, axis=1, stride=1, length_in=x_shape[1])
+    grad_x, frame_terms = _shift_axis_backward(grad_frames, frame_res, axis=3, stride=stride, length_in=x_shape[3])
+    raw_y = _sum_per_channel(frame_terms).astype(ypos.dtype)
+    if gradient == "autodiff":
+        return grad_x, _sum_per_channel(joint_terms).astype(xpos.dtype), raw_y
+    # Reference rule (the CUDA extension): raw = batch mean of the true gradient; only its sign
+    # survives, with a tiny positive step where the channel's gradient is exactly zero.
+    raw_y = raw_y / x_shape[2]
+    grad_ypos = jnp.where(raw_y == 0, jnp.asarray(REFERENCE_ZERO_STEP, ypos.dtype), REFERENCE_STEP * jnp.sign(raw_y))
+    return grad_x, jnp.zeros_like(xpos), grad_ypos.astype(ypos.dtype)
+
+
+_temporal_shift.defvjp(_temporal_shift_fwd, _temporal_shift_bwd)
+
+
+def temporal_shift(
+    x: jax.Array,
+    xpos: jax.Array,
+    ypos: jax.Array,
+    *,
+    stride: int = 1,
+    gradient: ShiftGradient = "reference",
+) -> jax.Array:
+    """The adaptive temporal shift of Shift-GCN on ``x: (C, V, B, T)`` with positions ``xpos, ypos: (C,)``.
+
+    Returns ``(C, V, B, T // stride)``: ``out[c, v, b, t]`` is ``x[c, :, b, :]`` bilinearly sampled
+    at frame ``t*stride + ypos[c] (+0.5 if stride == 2)`` and joint ``v + xpos[c]``; taps outside
+    the sequence read 0. ``gradient`` picks the position gradient (module docstring).
+    """
+    if x.ndim != 4:
+        raise ValueError(f"temporal_shift expects x: (C, V, B, T), got shape {x.shape}")
+    channels = x.shape[0]
+    if xpos.shape != (channels,) or ypos.shape != (channels,):
+        raise ValueError(f"xpos {xpos.shape} and ypos {ypos.shape} must both be ({channels},) for x {x.shape}")
+    if stride not in (1, 2):
+        raise ValueError(f"temporal shift stride must be 1 or 2 (the original implements only these), got {stride}")
+    if gradient not in SHIFT_GRADIENTS:
+        raise ValueError(f"shift gradient must be one of {SHIFT_GRADIENTS}, got {gradient!r}")
+    if x.shape[3] < stride:
+        raise ValueError(f"temporal shift with stride {stride} needs at least {stride} frames, got {x.shape[3]}")
+    return _temporal_shift(x, xpos, ypos, stride, gradient)
+
+
+def temporal_shift_plain(x: jax.Array, xpos: jax.Array, ypos: jax.Array, *, stride: int = 1) -> jax.Array:
+    """The same forward without a custom VJP: ``jax.grad`` through it gives the true (autodiff) gradient.
+
+    For tests and as a reference; its backward is the slow scatter-add the custom VJP avoids.
+    """
+    return _forward(x, xpos, ypos, stride)[0]
