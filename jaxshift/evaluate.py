@@ -12,6 +12,7 @@ with the confusion matrix.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import json
 from collections import Counter
@@ -276,3 +277,109 @@ def write_metrics_json(metrics: Metrics, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(metrics.to_dict(), indent=2) + "\n")
     return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Scoring a trained network
+
+
+@functools.lru_cache(maxsize=None)
+def _softmax_step(model_config: Any) -> Callable:
+    """Jitted ``(params, state, x: (B, M, T, V, C)) -> (B, K)`` softmax scores, one per model config
+    (hashable), so every batch and every dataset of that shape reuses one compiled function."""
+    from jaxshift import model
+
+    def step(params: Any, state: Any, x: jax.Array) -> jax.Array:
+        logits, _ = model.apply(model_config, params, state, x, train=False)
+        return jax.nn.softmax(logits.astype(jnp.float32), axis=-1)
+
+    return jax.jit(step)
+
+
+def score_arrays(
+    model_config: Any,
+    params: Any,
+    state: Any,
+    x: np.ndarray,
+    labels: np.ndarray,
+    sample_ids: np.ndarray,
+    class_names: Sequence[str],
+    *,
+    batch_size: int = 64,
+    name: str = "",
+) -> Scores:
+    """Softmax scores of ``x: (N, M, T, V, C)`` in eval mode, in batches of ``batch_size`` (the last
+    one zero-padded, so one compiled function serves all batches; padding rows are dropped)."""
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    step = _softmax_step(model_config)
+    num_samples = len(x)
+    rows = []
+    for start in range(0, num_samples, batch_size):
+        batch = x[start:start + batch_size]
+        count = len(batch)
+        if count < batch_size:
+            batch = np.concatenate([batch, np.zeros((batch_size - count,) + batch.shape[1:], batch.dtype)])
+        rows.append(np.asarray(step(params, state, jnp.asarray(batch)))[:count])
+    scores = np.concatenate(rows) if rows else np.zeros((0, len(class_names)), np.float32)
+    return Scores(sample_ids, labels, scores, tuple(class_names), name)
+
+
+def score_checkpoint(
+    checkpoint_path: str | Path,
+    dataset_path: str | Path,
+    *,
+    split: str | None = None,
+    subset: str | None = None,
+    batch_size: int = 64,
+    name: str | None = None,
+) -> Scores:
+    """Scores of a checkpoint on a group dataset: all samples (``split=None``) or the samples that
+    ``splits/<split>`` assigns to ``subset`` (e.g. split="subjects", subset="val").
+
+    The checkpoint's class names (``meta["class_names"]``) and joint layout (``meta["layout"]``),
+    when recorded, must match the dataset's: scores in a different label space would fuse silently
+    into nonsense.
+    """
+    from jaxshift import checkpoint
+    from jaxshift.data import load_subset
+    from jaxshift.dataset import open_dataset
+
+    checkpoint_path, dataset_path = Path(checkpoint_path), Path(dataset_path)
+    if (split is None) != (subset is None):
+        raise ValueError(
+            f"score_checkpoint({checkpoint_path}, {dataset_path}): give both split and subset (e.g. "
+            f"split='subjects', subset='val') or neither (all samples); got split={split!r}, subset={subset!r}"
+        )
+    loaded = checkpoint.load(checkpoint_path)
+    model_config = checkpoint.model_config(loaded)
+    with open_dataset(dataset_path) as dataset:
+        info = dataset.info
+        _check_checkpoint_matches(loaded.meta, model_config, info, checkpoint_path, dataset_path)
+        if split is None:
+            # The loader selects by split; every sample is the subset "all" of a split made here.
+            everything = dataclasses.replace(dataset, splits={"all": np.full(len(dataset), "all")})
+            arrays = load_subset(everything, "all", "all")
+        else:
+            arrays = load_subset(dataset, split, subset)
+    return score_arrays(
+        model_config, loaded.params, loaded.state, arrays.x, arrays.labels, arrays.sample_ids, info.class_names,
+        batch_size=batch_size, name=name if name is not None else checkpoint_path.parent.name or checkpoint_path.stem,
+    )
+
+
+def _check_checkpoint_matches(meta: dict, model_config: Any, info: Any, checkpoint_path: Path, dataset_path: Path) -> None:
+    where = f"{checkpoint_path} on {dataset_path}"
+    recorded = meta.get("class_names")
+    if recorded is not None and tuple(recorded) != tuple(info.class_names):
+        raise ScoresError(
+            f"{where}: the checkpoint was trained on classes {list(recorded)[:5]}... ({len(recorded)}), the dataset "
+            f"has {list(info.class_names)[:5]}... ({len(info.class_names)})"
+        )
+    if model_config.num_classes != len(info.class_names):
+        raise ScoresError(
+            f"{where}: the checkpoint has {model_config.num_classes} outputs, the dataset {len(info.class_names)} classes"
+        )
+    layout = meta.get("layout")
+    if layout is not None and layout != info.layout:
+        raise ScoresError(f"{where}: the checkpoint's layout is '{layout}', the dataset's '{info.layout}'")

@@ -521,11 +521,11 @@ def hand_rule_search(
         stacked = cases.stacked[[_NETWORK_ROW[m] for m in members]][:, samples]
         result = search_stacked(members, stacked, cases.labels[samples], step=step, secondary_k=secondary_k)
         results[name] = result
-        chosen[name] = _renormalised(result.best_weights)
+        chosen[name] = renormalised(result.best_weights)
     return HandRuleWeights(**chosen), results
 
 
-def _renormalised(weights: tuple[float, ...]) -> tuple[float, ...]:
+def renormalised(weights: tuple[float, ...]) -> tuple[float, ...]:
     """Rounded grid weights re-summed to exactly 1 in float64 (the last one absorbs the rounding)."""
     head = [float(w) for w in weights[:-1]]
     return tuple(head + [1.0 - sum(head)])

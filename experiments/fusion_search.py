@@ -1,0 +1,406 @@
+"""Score the fine-tuned networks, fuse them both ways of the thesis, search the weights, report.
+
+    python -m experiments.fusion_search experiments/configs/fusion_hrc.yaml [--set out_dir=results/x]
+
+Writes to ``out_dir``: ``report.json``, ``report.md`` (the thesis's Tables 6.6-6.8 with our numbers
+next to the thesis's), ``scores/<network>.npz|.csv`` and ``confusion/<model>.csv|.png``.
+
+Every row of a table says on how many samples it was measured. Weights found by the search are
+tuned on the same validation samples they are reported on (as the thesis's "trial and error" was),
+so those rows are optimistic; the rows with the configured (thesis) weights are not tuned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from experiments import thesis
+from jaxshift import fusion, plots
+from jaxshift.config import ConfigError, load_yaml, merge, parse_override, to_dict
+from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
+from jaxshift.fusion import HandRuleWeights
+
+
+@dataclass(frozen=True)
+class NetworkSource:
+    """Where a network's validation scores come from: a checkpoint scored on a group dataset, or a
+    scores file written earlier (:func:`jaxshift.evaluate.save_scores`)."""
+
+    checkpoint: str | None = None
+    dataset: str | None = None
+    scores: str | None = None
+
+    def __post_init__(self) -> None:
+        from_checkpoint = self.checkpoint is not None or self.dataset is not None
+        if from_checkpoint == (self.scores is not None):
+            raise ValueError("give either checkpoint and dataset, or scores (a .npz file), not both or neither")
+        if from_checkpoint and (self.checkpoint is None or self.dataset is None):
+            raise ValueError("a checkpoint needs its dataset, and a dataset its checkpoint")
+
+
+@dataclass(frozen=True)
+class BodyHandsConfig:
+    """Table 6.7: body + hands on the intersection of their valid samples."""
+
+    body: str = "body"
+    hands: str = "hands"
+    weights: tuple[float, float] = thesis.BODY_HANDS_WEIGHTS
+
+    def __post_init__(self) -> None:
+        fusion.check_weights(self.weights, 2, what="body_hands.weights")
+
+
+@dataclass(frozen=True)
+class BodyLeftRightConfig:
+    """Table 6.8: Algorithm 1 on body, left hand, right hand."""
+
+    body: str = "body"
+    left: str = "left"
+    right: str = "right"
+    rest_class: str = "REST"
+    no_hand_valid: Literal["exclude", "body"] = "exclude"
+    weights: HandRuleWeights = field(default_factory=HandRuleWeights)
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    enabled: bool = True
+    step: float = 0.01
+    secondary_k: int = 3
+
+
+@dataclass(frozen=True)
+class FusionSearchConfig:
+    """networks: name -> source, in the order the tables list them (thesis names: wholebody, body,
+    hands, left, right get the thesis's numbers beside ours). split/subset: the samples to score
+    (null/null = all). report_k: the second accuracy column (Top3 in the thesis)."""
+
+    networks: dict[str, NetworkSource]
+    split: str | None = "subjects"
+    subset: str | None = "val"
+    batch_size: int = 64
+    report_k: int = 3
+    body_hands: BodyHandsConfig | None = field(default_factory=BodyHandsConfig)
+    body_left_right: BodyLeftRightConfig | None = field(default_factory=BodyLeftRightConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    out_dir: str = "results/fusion"
+    title: str = "Score-level fusion"
+
+    def __post_init__(self) -> None:
+        if not self.networks:
+            raise ValueError("networks: at least one network is needed")
+        wanted = []
+        if self.body_hands is not None:
+            wanted += [("body_hands.body", self.body_hands.body), ("body_hands.hands", self.body_hands.hands)]
+        if self.body_left_right is not None:
+            rule = self.body_left_right
+            wanted += [("body_left_right.body", rule.body), ("body_left_right.left", rule.left),
+                       ("body_left_right.right", rule.right)]
+        for where, name in wanted:
+            if name not in self.networks:
+                raise ValueError(f"{where} names network '{name}', which is not in networks: {sorted(self.networks)}")
+        if self.search.secondary_k != self.report_k:
+            raise ValueError(
+                f"search.secondary_k ({self.search.secondary_k}) should equal report_k ({self.report_k}): the "
+                f"search breaks top-1 ties by the accuracy the tables report"
+            )
+
+
+# ----------------------------------------------------------------------------------------------
+# Scoring
+
+
+def load_network_scores(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Scores]:
+    """Every configured network's scores, named by its config key."""
+    scores: dict[str, Scores] = {}
+    for name, source in config.networks.items():
+        if source.scores is not None:
+            scores[name] = load_scores(base / source.scores).renamed(name)
+        else:
+            scores[name] = score_checkpoint(
+                base / source.checkpoint, base / source.dataset, split=config.split, subset=config.subset,
+                batch_size=config.batch_size, name=name,
+            )
+    return scores
+
+
+# ----------------------------------------------------------------------------------------------
+# The report's content
+
+
+def _display(name: str) -> str:
+    return thesis.DISPLAY.get(name, name)
+
+
+def _row(model: str, scores: Scores, k: int, *, weights: dict[str, float] | None = None,
+         samples: str = "", thesis_numbers: tuple[float, float] | None = None, tuned: bool = False) -> dict[str, Any]:
+    metrics = compute_metrics(scores, topk=(1, k))
+    return {
+        "model": model,
+        "weights": weights,
+        "tuned_on_these_samples": tuned,
+        "top1": 100.0 * metrics.top(1),
+        f"top{k}": 100.0 * metrics.top(k),
+        "num_samples": metrics.num_samples,
+        "samples": samples,
+        "thesis": list(thesis_numbers) if thesis_numbers is not None else None,
+    }
+
+
+def _weights_label(names: Sequence[str], weights: Sequence[float]) -> dict[str, float]:
+    return {name: round(float(w), 6) for name, w in zip(names, weights)}
+
+
+def _timed_search(stacked_names: Sequence[str], stacked: np.ndarray, labels: np.ndarray,
+                  search: SearchConfig) -> tuple[fusion.SearchResult, float]:
+    """The search, plus the wall time of a second, already-compiled evaluation of the whole grid."""
+    result = fusion.search_stacked(stacked_names, stacked, labels, step=search.step, secondary_k=search.secondary_k)
+    started = time.perf_counter()
+    fusion.evaluate_grid(stacked, labels, result.grid, secondary_k=search.secondary_k)
+    return result, time.perf_counter() - started
+
+
+def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig) -> dict[str, Any]:
+    """Tables 6.6-6.8 as data (plus the fused Scores under the private key ``_fused``)."""
+    k = config.report_k
+    report: dict[str, Any] = {
+        "title": config.title,
+        "samples": {"split": config.split, "subset": config.subset},
+        "report_k": k,
+        "search": to_dict(config.search),
+    }
+    fused: dict[str, Scores] = {}
+
+    report["table_6_6"] = [
+        _row(_display(name), s, k, samples=f"valid {_display(name)} samples", thesis_numbers=thesis.TABLE_6_6.get(name))
+        for name, s in scores.items()
+    ]
+    table_6_8 = [dict(row) | {"thesis": list(thesis.TABLE_6_8[n]) if n in thesis.TABLE_6_8 else None}
+                 for row, n in zip(report["table_6_6"], scores)]
+
+    if config.body_hands is not None:
+        spec = config.body_hands
+        body, hands = fusion.intersect([scores[spec.body], scores[spec.hands]])
+        where = f"valid body ∩ valid hands ({len(body)})"
+        names = (spec.body, spec.hands)
+        fixed = fusion.fuse([body, hands], spec.weights, name="body+hands")
+        fused["body+hands"] = fixed
+        rows = [
+            _row(_display(spec.body), body, k, samples=where, thesis_numbers=thesis.TABLE_6_7.get("body")),
+            _row(_display(spec.hands), hands, k, samples=where, thesis_numbers=thesis.TABLE_6_7.get("hands")),
+            _row("body+hands", fixed, k, weights=_weights_label(names, spec.weights), samples=where,
+                 thesis_numbers=thesis.TABLE_6_7["body+hands"]),
+        ]
+        section: dict[str, Any] = {"num_samples": len(body), "rows": rows}
+        if config.search.enabled and len(body):
+            stacked = np.stack([body.scores, hands.scores])
+            result, warm = _timed_search(names, stacked, body.labels, config.search)
+            searched = fusion.fuse([body, hands], fusion.renormalised(result.best_weights), name="body+hands (searched)")
+            fused["body+hands (searched)"] = searched
+            rows.append(_row("body+hands", searched, k, weights=_weights_label(names, result.best_weights),
+                             samples=where, tuned=True))
+            section["search"] = result.to_dict() | {"seconds_compiled": warm}
+        report["table_6_7"] = section
+        table_6_8.append(dict(rows[2]) | {"thesis": list(thesis.TABLE_6_8["body+hands"])})
+
+    if config.body_left_right is not None:
+        spec = config.body_left_right
+        cases = fusion.hand_rule_cases(
+            scores[spec.body], scores[spec.left], scores[spec.right],
+            rest_class=spec.rest_class, no_hand_valid=spec.no_hand_valid,
+        )
+        where = f"body valid and a hand valid ({len(cases)})" if spec.no_hand_valid == "exclude" else f"body valid ({len(cases)})"
+        fixed = fusion.hand_rule_fuse(cases, spec.weights)
+        fused["body+left+right"] = fixed
+        weights_label = {name: list(values) for name, values in spec.weights.to_dict().items()}
+        section = {
+            "num_samples": len(cases),
+            "cases": cases.counts(),
+            "excluded": dict(cases.excluded),
+            "weights": weights_label,
+            "rows": [
+                _row("body+left+right", fixed, k, weights=weights_label, samples=where,
+                     thesis_numbers=thesis.TABLE_6_8["body+left+right"]),
+                _row(_display(spec.body), scores[spec.body].select(cases.sample_ids), k, samples=where),
+            ],
+        }
+        if config.search.enabled and len(cases):
+            started = time.perf_counter()
+            best, results = fusion.hand_rule_search(cases, step=config.search.step, secondary_k=config.search.secondary_k)
+            seconds = time.perf_counter() - started
+            searched = fusion.hand_rule_fuse(cases, best, name="body+left+right (searched)")
+            fused["body+left+right (searched)"] = searched
+            section["rows"].append(_row("body+left+right", searched, k, weights=best.to_dict(), samples=where, tuned=True))
+            section["search"] = {
+                "seconds": seconds,
+                "per_combination": {name: result.to_dict() for name, result in results.items()},
+                "best_weights": best.to_dict(),
+            }
+        if config.body_hands is not None:
+            # Figure 6.10b: the rule on the body+hands samples, for a same-samples comparison.
+            shared_ids = [s for s in fused["body+hands"].sample_ids if s in set(cases.sample_ids.tolist())]
+            on_body_hands = fusion.hand_rule_fuse(cases.select(shared_ids), spec.weights,
+                                                  name="body+left+right (body+hands set)")
+            fused["body+left+right (body+hands set)"] = on_body_hands
+            section["rows"].append(
+                _row("body+left+right", on_body_hands, k, weights=weights_label,
+                     samples=f"the body+hands samples ({len(shared_ids)})")
+            )
+        report["table_6_8_rule"] = section
+        table_6_8.append(dict(section["rows"][0]))
+    report["table_6_8"] = table_6_8
+    report["_fused"] = fused
+    return report
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing
+
+
+def _pct(value: float | None) -> str:
+    return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{value:.2f}"
+
+
+def _weights_text(weights: Any) -> str:
+    if not weights:
+        return ""
+    parts = []
+    for name, value in weights.items():
+        if isinstance(value, (list, tuple)):
+            parts.append(f"{name} " + "/".join(f"{v:g}" for v in value))
+        else:
+            parts.append(f"w_{name}={value:g}")
+    return ", ".join(parts)
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], k: int) -> list[str]:
+    """Model | weights | Top1 % | TopK % | N | samples | thesis Top1 % | thesis TopK %."""
+    lines = [
+        f"| Model | weights | Top1 % | Top{k} % | N | samples | thesis Top1 % | thesis Top{k} % |",
+        "|---|---|---:|---:|---:|---|---:|---:|",
+    ]
+    for row in rows:
+        thesis_numbers = row.get("thesis") or [None, None]
+        model = row["model"] + (" (weights tuned here)" if row.get("tuned_on_these_samples") else "")
+        lines.append(
+            f"| {model} | {_weights_text(row.get('weights'))} | {_pct(row['top1'])} | {_pct(row[f'top{k}'])} | "
+            f"{row['num_samples']} | {row.get('samples', '')} | {_pct(thesis_numbers[0])} | {_pct(thesis_numbers[1])} |"
+        )
+    return lines
+
+
+def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion: dict[str, Any] | None = None) -> list[str]:
+    """The fusion part of a report (Tables 6.6-6.8) as Markdown lines."""
+    k = report["report_k"]
+    h = "#" * heading_level
+    lines = [f"{h} Table 6.6: single networks after fine-tuning", "",
+             *markdown_table(report["table_6_6"], k), ""]
+    if "table_6_7" in report:
+        section = report["table_6_7"]
+        lines += [f"{h} Table 6.7: body+hands ensemble", "",
+                  f"All rows on the same {section['num_samples']} samples: valid body ∩ valid hands.", "",
+                  *markdown_table(section["rows"], k), ""]
+        if "search" in section:
+            search = section["search"]
+            lines += [
+                f"Grid search (step {report['search']['step']}): {search['grid_points']} weightings in "
+                f"{search['seconds']:.3f} s including compilation, {search['seconds_compiled']:.4f} s compiled; "
+                f"best {_weights_text(search['best_weights'])}, top-1 shared by "
+                f"{search['grid_points_with_best_top1']} grid points.", "",
+            ]
+    if "table_6_8_rule" in report:
+        section = report["table_6_8_rule"]
+        counts = ", ".join(f"{name} {count}" for name, count in section["cases"].items() if count)
+        excluded = ", ".join(f"{name.replace('_', ' ')} {count}" for name, count in section["excluded"].items())
+        lines += [
+            f"{h} Table 6.8: body+left hand+right hand ensemble (Algorithm 1)", "",
+            "Single networks and body+hands on their own samples, as in the thesis's table:", "",
+            *markdown_table(report["table_6_8"], k), "",
+            "Algorithm 1 in detail (same-samples comparisons below the first row):", "",
+            *markdown_table(section["rows"], k), "",
+            f"Cases of Algorithm 1 on the {section['num_samples']} samples: {counts}. Left out: {excluded}.", "",
+        ]
+        if "search" in section:
+            per = section["search"]["per_combination"]
+            detail = "; ".join(
+                f"{name}: {r['grid_points']} weightings, {r['seconds']:.3f} s, best {_weights_text(r['best_weights'])} "
+                f"({r['num_samples']} samples)" for name, r in per.items()
+            )
+            lines += [f"Per-combination search ({section['search']['seconds']:.3f} s in all): {detail}.", ""]
+    if confusion:
+        lines += [f"{h} Confusion matrices", ""]
+        for name, files in confusion.items():
+            png = f" · ![{name}]({files['png']})" if files.get("png") else ""
+            lines.append(f"- {name}: [{files['csv']}]({files['csv']}){png}")
+        lines.append("")
+    return lines
+
+
+def write_outputs(report: dict[str, Any], scores: dict[str, Scores], out_dir: Path) -> dict[str, Any]:
+    """Scores, confusion matrices, report.json and report.md under ``out_dir``; returns the JSON data."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name, network_scores in scores.items():
+        save_scores(network_scores, out_dir / "scores" / f"{name}.npz")
+        write_scores_csv(network_scores, out_dir / "scores" / f"{name}.csv")
+    confusion: dict[str, dict[str, str | None]] = {}
+    missing_png = False
+    matrices = {_display(name): s for name, s in scores.items()} | report["_fused"]
+    for name, model_scores in matrices.items():
+        stem = out_dir / "confusion" / name.replace(" ", "_").replace("(", "").replace(")", "").replace("+", "_")
+        metrics = compute_metrics(model_scores, topk=(1,))
+        files = plots.save_confusion(metrics.confusion, model_scores.class_names, stem, title=name, quiet=True)
+        missing_png |= files.png is None
+        confusion[name] = {
+            "csv": str(files.csv.relative_to(out_dir)),
+            "png": str(files.png.relative_to(out_dir)) if files.png else None,
+        }
+    if missing_png:
+        print(plots.MATPLOTLIB_NOTICE, file=sys.stderr)
+    data = {key: value for key, value in report.items() if not key.startswith("_")} | {"confusion": confusion}
+    (out_dir / "report.json").write_text(json.dumps(data, indent=2, ensure_ascii=False) + "\n")
+    lines = [f"# {report['title']}", "",
+             f"Samples: split `{report['samples']['split']}`, subset `{report['samples']['subset']}`. "
+             "Rows marked *weights tuned here* report weights searched on the very samples they are "
+             "measured on (as the thesis's trial-and-error weights were): optimistic.", ""]
+    lines += report_markdown(data, confusion=confusion)
+    (out_dir / "report.md").write_text("\n".join(lines))
+    return data
+
+
+def run(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Any]:
+    scores = load_network_scores(config, base=base)
+    report = fusion_report(scores, config)
+    return write_outputs(report, scores, base / config.out_dir)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.fusion_search", description=__doc__.splitlines()[0])
+    parser.add_argument("config", type=Path, help="fusion config YAML (see experiments/configs/fusion_*.yaml)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. --set search.step=0.05 (repeatable)")
+    args = parser.parse_args(argv)
+    try:
+        overrides: dict = {}
+        for text in args.set:
+            overrides = merge(overrides, parse_override(text))
+        config = load_yaml(FusionSearchConfig, args.config, overrides)
+        data = run(config)
+    except (ConfigError, ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    out_dir = Path(config.out_dir)
+    print("\n".join(report_markdown(data)))
+    print(f"wrote {out_dir / 'report.md'} and {out_dir / 'report.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
