@@ -37,6 +37,7 @@ from data_tools.preprocess import (
     group_layout,
     preprocess,
     reference_joints,
+    select_group,
 )
 from data_tools.splits import SplitConfig, apply_split, single_person_classes, summarize
 from jaxshift.config import ConfigError, load_yaml, merge, parse_override
@@ -74,6 +75,8 @@ class BuildConfig:
     splits: split name -> how to compute it from the samples' subject / camera / setup.
     exclude_classes: classes removed before anything else, by name or NTU action id (``A051``);
         the remaining labels are renumbered in order.
+    raw: convert without preprocessing (``preprocess`` is ignored): the group's joints as read,
+        variable T and missing joints kept, e.g. to run data_tools.stats on a reader source.
     keep_source_splits: also store the splits a source defines itself (e.g. PYSKL pickles).
     limit: read at most this many source sequences (quick trials).
     """
@@ -85,6 +88,7 @@ class BuildConfig:
     splits: dict[str, SplitConfig] = field(default_factory=dict)
     exclude_classes: tuple[str, ...] = ()
     keep_source_splits: bool = True
+    raw: bool = False
     limit: int | None = None
 
     def __post_init__(self) -> None:
@@ -209,10 +213,11 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
             targets[group] = group_layout(layout, group)
         except KeyError as error:
             raise BuildError(f"groups: {error.args[0]}") from None
-    try:
-        reference_joints(layout, config.preprocess.normalize)
-    except PreprocessError as error:
-        raise BuildError(f"preprocess.normalize: {error}") from None
+    if not config.raw:
+        try:
+            reference_joints(layout, config.preprocess.normalize)
+        except PreprocessError as error:
+            raise BuildError(f"preprocess.normalize: {error}") from None
     class_names = source.info.class_names
     relabel: dict[int, int] | None = None
     if config.exclude_classes:
@@ -244,6 +249,9 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
                     continue
                 sequence = _with_label(sequence, relabel[sequence.label])
             for group in config.groups:
+                if config.raw:
+                    samples[group].append(select_group(sequence, layout, group))
+                    continue
                 try:
                     samples[group].append(preprocess(sequence, layout, group, config.preprocess))
                 except InvalidSequence as error:
@@ -263,13 +271,22 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
             class_names=class_names,
             source=(
                 f"data_tools.build group '{group}' of {source.info.layout} from "
-                f"{config.source.format} {config.source.path}; T={config.preprocess.num_frames}, "
-                f"normalize={config.preprocess.normalize}, reference={config.preprocess.reference}; "
+                f"{config.source.format} {config.source.path}; {_describe(config)}; "
                 f"upstream: {source.info.source}"
             ),
         )
         write_dataset(group_result.path, group_samples, info, {name: list(values) for name, values in splits.items()})
     return result
+
+
+def _describe(build_config: BuildConfig) -> str:
+    if build_config.raw:
+        return "raw (no preprocessing)"
+    config = build_config.preprocess
+    return (
+        f"T={config.num_frames}, min_complete_frames={config.min_complete_frames}, "
+        f"normalize={config.normalize}, reference={config.reference}, resample_over={config.resample_over}"
+    )
 
 
 def _with_label(sequence: Sequence, label: int) -> Sequence:

@@ -78,9 +78,9 @@ class QualityReport:
         header = ["group", "joints", "MZJ %", "MFSF %"] + [f"valid {name}" for name in subsets] + ["most often missing"]
         rows = []
         for quality in self.groups.values():
-            missing = ", ".join(f"{name} {rate:.1f}%" for name, rate in quality.missing_joints[:listed] if rate > 0)
+            missing = ", ".join(f"{name} {_percent(rate)}%" for name, rate in quality.missing_joints[:listed] if rate > 0)
             rows.append(
-                [quality.group, str(quality.num_joints), f"{quality.mzj:.2f}", f"{quality.mfsf:.2f}"]
+                [quality.group, str(quality.num_joints), _percent(quality.mzj), _percent(quality.mfsf)]
                 + [str(quality.valid.get(name, 0)) for name in subsets]
                 + [missing or "-"]
             )
@@ -109,9 +109,14 @@ class QualityReport:
         lines.extend("| " + " | ".join(row) + " |" for row in rows)
         lines += ["", "## Most often missing joints (% of skeletons)", ""]
         for quality in self.groups.values():
-            missing = ", ".join(f"{name} {rate:.2f}" for name, rate in quality.missing_joints[:listed])
-            lines.append(f"- **{quality.group}**: {missing}")
+            missing = ", ".join(f"{name} {_percent(rate)}" for name, rate in quality.missing_joints[:listed] if rate > 0)
+            lines.append(f"- **{quality.group}**: {missing or 'none missing'}")
         return "\n".join(lines) + "\n"
+
+
+def _percent(value: float) -> str:
+    """Two decimals, but rare events (a few missing joints in a large set) stay visible."""
+    return f"{value:.2f}" if value == 0 or value >= 0.01 else f"{value:.1e}"
 
 
 def report_groups(layout: Layout) -> list[str]:

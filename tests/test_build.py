@@ -182,3 +182,12 @@ def test_build_real_ntu_samples(tmp_path):
             present = sequence.mask.any(axis=(0, 2))
             assert sequence.mask[:, present].all()
             np.testing.assert_allclose(sequence.joints[:, 0, 1], 0.0, atol=1e-5)
+
+
+def test_raw_build_keeps_frames_and_missing_joints(raw_file, tmp_path):
+    result = build_datasets(_config(raw_file, tmp_path, groups=["left_hand"], raw=True), show_progress=False)
+    assert result.groups["left_hand"].kept == 7 and not result.groups["left_hand"].dropped
+    with open_dataset(tmp_path / "hrc_left_hand.h5") as dataset:
+        assert dataset.num_frames.tolist() == [9, 9, 9, 2, 9, 9, 9]
+        assert not dataset.sequence(1).mask[2:, 0, 3].any()
+        assert "raw (no preprocessing)" in dataset.info.source

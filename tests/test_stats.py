@@ -54,7 +54,7 @@ def test_figures_on_known_missing_patterns(known):
 def test_cli_prints_and_writes_json_and_markdown(known, tmp_path, capsys):
     assert main([str(known), "--split", "subjects", "--out", str(tmp_path / "q"), "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "MSPS 3.00" in out and "valid train" in out and "left_hand_index_tip 22.2%" in out
+    assert "MSPS 3.00" in out and "valid train" in out and "left_hand_index_tip 22.22%" in out
     data = json.loads((tmp_path / "q" / "known_quality.json").read_text())
     assert data["groups"]["body"]["valid"] == {"train": 1, "val": 1, "total": 2}
     assert data["groups"]["left_hand"]["missing_joints"][0]["joint"] == "left_hand_index_tip"
