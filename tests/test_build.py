@@ -52,9 +52,9 @@ def raw_file(tmp_path: Path) -> Path:
     return write_dataset(tmp_path / "raw.h5", _raw_sequences(), info)
 
 
-def _config(raw: Path, out: Path, **extra) -> BuildConfig:
+def _config(raw_path: Path, out: Path, **extra) -> BuildConfig:
     data = {
-        "source": {"path": str(raw)},
+        "source": {"path": str(raw_path)},
         "output": str(out / "hrc_{group}.h5"),
         "groups": list(JOINT_GROUPS),
         "preprocess": {"num_frames": 8},
