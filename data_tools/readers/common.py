@@ -47,20 +47,22 @@ class SourceData:
 
 
 def collect(
-    items: Iterable[Path],
-    read_one: Callable[[Path], Sequence | None],
+    items: Iterable[Any],
+    read_one: Callable[[Any], Sequence | None],
     failures: list[tuple[str, str]],
+    name: Callable[[Any], str] = str,
 ) -> Iterator[Sequence]:
     """Yield ``read_one(item)`` for each item; a ReadError (or a Sequence the schema rejects) is recorded in
-    ``failures`` and the item skipped. ``read_one`` may return None for an item it skips on purpose."""
+    ``failures`` as (``name(item)``, message) and the item skipped. ``read_one`` may return None for an item
+    it skips on purpose."""
     for item in items:
         try:
             sequence = read_one(item)
         except ReadError as error:
-            failures.append((str(item), str(error)))
+            failures.append((name(item), str(error)))
             continue
         except DatasetError as error:
-            failures.append((str(item), f"{item}: {error}"))
+            failures.append((name(item), f"{name(item)}: {error}"))
             continue
         if sequence is not None:
             yield sequence
@@ -96,26 +98,25 @@ def _reject_constant(name: str) -> float:
 
 
 def number_array(value: Any, path: Path, where: str, what: str) -> np.ndarray:
-    """A flat list (or nested lists) of JSON numbers as float64; anything else is a ReadError."""
+    """A (nested, rectangular) list of JSON numbers as float64; anything else is a ReadError."""
     if not isinstance(value, list):
         raise ReadError(path, where, f"{what}: expected a list of numbers, got {type(value).__name__}")
     try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ReadError(path, where, f"{what}: expected numbers only (a rectangular list)") from None
-    if array.dtype != np.float64 or any(isinstance(item, (bool, str)) for item in _flat(value)):
-        raise ReadError(path, where, f"{what}: expected numbers only")
+        objects = np.asarray(value, dtype=object)
+    except ValueError:
+        raise ReadError(path, where, f"{what}: expected a rectangular list of numbers") from None
+    # JSON true/false would pass for 1/0 in a float conversion, so the element types are checked first.
+    kinds = set(map(type, objects.ravel()))
+    if not kinds <= {int, float}:
+        found = ", ".join(sorted(kind.__name__ for kind in kinds - {int, float}))
+        raise ReadError(path, where, f"{what}: expected numbers only (a rectangular list), found {found}")
+    try:
+        array = objects.astype(np.float64)
+    except OverflowError:
+        raise ReadError(path, where, f"{what}: a number is too large for a float") from None
     if not np.all(np.isfinite(array)):
         raise ReadError(path, where, f"{what}: expected finite numbers, found NaN or infinity")
     return array
-
-
-def _flat(value: Any) -> Iterator[Any]:
-    if isinstance(value, list):
-        for item in value:
-            yield from _flat(item)
-    else:
-        yield value
 
 
 def parse_float(token: str, path: Path, where: str, what: str) -> float:
