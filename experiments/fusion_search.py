@@ -63,8 +63,8 @@ class BodyLeftRightConfig:
     """Table 6.8: Algorithm 1 on body, left hand, right hand."""
 
     body: str = "body"
-    left: str = "left"
-    right: str = "right"
+    left: str = "left_hand"
+    right: str = "right_hand"
     rest_class: str = "REST"
     no_hand_valid: Literal["exclude", "body"] = "exclude"
     weights: HandRuleWeights = field(default_factory=HandRuleWeights)
@@ -80,7 +80,7 @@ class SearchConfig:
 @dataclass(frozen=True)
 class FusionSearchConfig:
     """networks: name -> source, in the order the tables list them (thesis names: wholebody, body,
-    hands, left, right get the thesis's numbers beside ours). split/subset: the samples to score
+    hands, left_hand, right_hand get the thesis's numbers beside ours). split/subset: the samples to score
     (null/null = all). report_k: the second accuracy column (Top3 in the thesis)."""
 
     networks: dict[str, NetworkSource]

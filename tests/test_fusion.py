@@ -256,3 +256,72 @@ def test_algorithm1_search_finds_planted_weights_per_combination() -> None:
     assert all(result.best_top1 == 1.0 for result in results.values())
     assert compute_metrics(fusion.hand_rule_fuse(cases, weights)).top1 == 1.0
     assert compute_metrics(fusion.hand_rule_fuse(cases, HandRuleWeights())).top1 < 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# experiments.fusion_search
+
+
+def _write_network_scores(folder) -> dict[str, str]:
+    """Five networks on 30 validation samples of 4 classes; the hand sets are partial, as in the thesis."""
+    from jaxshift.evaluate import save_scores
+
+    rng = np.random.default_rng(3)
+    ids = np.array([f"s6_a{i % 4}_r{i // 4}" for i in range(30)])
+    labels = np.arange(30) % 4
+    left = rng.random(30) < 0.7
+    right = rng.random(30) < 0.7
+    keep = {"wholebody": left & right, "body": np.arange(30) != 5, "hands": left & right,
+            "left_hand": left, "right_hand": right}
+    paths = {}
+    for name, mask in keep.items():
+        rows = np.flatnonzero(mask)
+        logits = rng.normal(size=(len(rows), 4)) + 1.5 * np.eye(4)[labels[rows]]
+        probabilities = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+        path = folder / f"{name}.npz"
+        save_scores(Scores(ids[rows], labels[rows], probabilities, CLASSES, name), path)
+        paths[name] = str(path)
+    return paths
+
+
+def test_fusion_search_cli_writes_thesis_tables(tmp_path, monkeypatch, capsys) -> None:
+    import json
+    import sys
+
+    import yaml
+
+    from experiments import fusion_search
+
+    paths = _write_network_scores(tmp_path)
+    config = {
+        "networks": {name: {"scores": path} for name, path in paths.items()},
+        "search": {"step": 0.05},
+        "out_dir": str(tmp_path / "out"),
+    }
+    (tmp_path / "fusion.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # CSV only: keeps the test fast
+    assert fusion_search.main([str(tmp_path / "fusion.yaml")]) == 0
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert [row["model"] for row in report["table_6_6"]] == ["wholebody", "body", "hands", "left hand", "right hand"]
+    body_hands = report["table_6_7"]
+    assert {row["num_samples"] for row in body_hands["rows"]} == {body_hands["num_samples"]}
+    assert body_hands["search"]["grid_points"] == 21
+    rule = report["table_6_8_rule"]
+    assert sum(rule["cases"].values()) == rule["num_samples"] == rule["rows"][0]["num_samples"]
+    assert rule["excluded"]["no_hand_valid"] + rule["num_samples"] == 29  # body has 29 samples
+    assert report["table_6_8"][-1]["model"] == "body+left+right"
+    assert report["table_6_8"][-1]["thesis"] == [76.54, 87.65]
+    markdown = (tmp_path / "out" / "report.md").read_text()
+    assert "Table 6.7" in markdown and "Table 6.8" in markdown and "weights tuned here" in markdown
+    assert (tmp_path / "out" / "confusion" / "body_left_right.csv").exists()
+    assert (tmp_path / "out" / "scores" / "left_hand.csv").exists()
+    assert "matplotlib is not installed" in capsys.readouterr().err
+
+
+def test_fusion_search_config_errors_name_the_field(tmp_path, capsys) -> None:
+    from experiments import fusion_search
+
+    (tmp_path / "bad.yaml").write_text("networks:\n  body: {scores: body.npz}\nbody_hands: {hands: hands}\n")
+    assert fusion_search.main([str(tmp_path / "bad.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml:1" in err and "body_hands.hands names network 'hands'" in err
