@@ -191,3 +191,16 @@ def test_raw_build_keeps_frames_and_missing_joints(raw_file, tmp_path):
         assert dataset.num_frames.tolist() == [9, 9, 9, 2, 9, 9, 9]
         assert not dataset.sequence(1).mask[2:, 0, 3].any()
         assert "raw (no preprocessing)" in dataset.info.source
+
+
+def test_nw_ucla_builds_the_standard_cross_view_protocol(tmp_path):
+    folder = shared_path("data", "nw_ucla", "all_sqe")
+    config = load_config(CONFIGS / "nw_ucla.yaml", [f"source.path={folder}", f"output={tmp_path / 'ucla.h5'}"])
+    result = build_datasets(config, show_progress=False)
+    assert result.read == 1484 and result.failures == [] and not result.groups["kinect_v1"].dropped
+    assert result.groups["kinect_v1"].split_counts["xview"] == {"train": 1020, "test": 464}
+    with open_dataset(tmp_path / "ucla.h5") as dataset:
+        assert dataset.info.layout == "kinect_v1" and len(dataset.info.class_names) == 10
+        assert (dataset.num_frames == 52).all()
+        first = dataset.sequence(0)
+        np.testing.assert_allclose(first.joints[0, 0, get_layout("kinect_v1").index("shoulder_center")], 0.0, atol=1e-6)
