@@ -47,7 +47,7 @@ def _window(m: Motion, rise: tuple[float, float] = (0.08, 0.3), fall: tuple[floa
 def _walk(m: Motion, variant: str) -> None:
     heading = {"across": float(m.rng.choice([-1.0, 1.0])) * np.pi / 2, "towards": float(m.rng.choice([0.0, np.pi])),
                "diagonal": float(m.rng.choice([-1.0, 1.0])) * np.pi / 4}[variant]
-    walk(m, ramp(m.u, 0.0, 0.1) * (1.0 - ramp(m.u, 0.9, 1.0)), heading=heading, speed=m.vary(0.8, 2.0),
+    walk(m, ramp(m.u, 0.0, 0.1) * (1.0 - ramp(m.u, 0.9, 1.0)), heading=heading, speed=m.vary(0.6, 1.5),
          steps=m.vary(4.0, 5.0), arm_swing=0.08)
 
 

@@ -101,9 +101,10 @@ _SIDE = (
           joint="elbow", sided=True),
     _Node("wrist", "elbow", (0.0, 0.0, -1.0), "forearm", (("y", "wrist_flex", 1.0), ("x", "wrist_dev", 1.0)),
           joint="wrist", sided=True),
-    _Node("thumb_base", "wrist", (-0.12, 0.25, -0.25), "hand", (("x", "thumb_abd", 1.0), ("y", "thumb_flex", 1.0)),
+    # The thumb's carpometacarpal rotation pivots at the wrist point, so wrist -> thumb MCP is rigid.
+    _Node("thumb_base", "wrist", (0.0, 0.0, 0.0), "hand", (("x", "thumb_abd", 1.0), ("y", "thumb_flex", 1.0)),
           sided=True),
-    _Node("thumb_mcp", "thumb_base", (0.0, 0.2, -0.32), "hand", (("y", "thumb_mcp", 1.0),), joint="thumb_mcp",
+    _Node("thumb_mcp", "thumb_base", (-0.12, 0.45, -0.57), "hand", (("y", "thumb_mcp", 1.0),), joint="thumb_mcp",
           sided=True),
     _Node("thumb_ip", "thumb_mcp", (0.0, 0.09, -0.34), "phalanx", (("y", "thumb_ip", 1.0),), joint="thumb_ip",
           sided=True),

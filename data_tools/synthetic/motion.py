@@ -188,6 +188,8 @@ def walk(m: Motion, weight: np.ndarray, *, heading: float, speed: float = 1.0, s
             np.sin(2.0 * np.pi * steps * m.u + phase + offset + 1.2), 0.0, None)
         m.swing(f"{side}_shoulder_flex", arm_swing, steps, weight, phase=phase + offset + np.pi)
     distance = speed * m.seconds * np.cumsum(weight) / max(len(m.u), 1)
+    # Centred on the recording's nominal position, so the subject passes it and stays in the frame.
+    distance -= distance[-1] / 2.0
     m.root[:, 0] += np.sin(heading) * distance
     m.root[:, 1] += np.cos(heading) * distance
 
