@@ -461,6 +461,13 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         raise PreprocessError(
             f"{where}: has {sequence.joints.shape[2]} joints, layout '{layout.name}' has {layout.num_joints}"
         )
+    inconsistent = sequence.mask & ~np.isfinite(sequence.joints).all(axis=-1)
+    if inconsistent.any():
+        frame, person, joint = (int(i) for i in np.argwhere(inconsistent)[0])
+        raise PreprocessError(
+            f"{where}: frame {frame}: person {person} joint '{layout.joint_names[joint]}' is marked observed "
+            "but its coordinates are not finite"
+        )
     usable = usable_frames(sequence, layout, group, config.normalize)
     count = int(usable.sum())
     if count < config.min_complete_frames:

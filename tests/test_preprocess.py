@@ -2,6 +2,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from data_tools.preprocess import (
     InvalidSequence,
@@ -254,3 +256,38 @@ def test_preprocess_config_rejects_nonsense():
         PreprocessConfig(num_frames=0)
     with pytest.raises(ValueError, match="min_complete_frames"):
         dataclasses.replace(PreprocessConfig(), min_complete_frames=0)
+
+
+def test_observed_joints_must_be_finite():
+    joints = _wholebody(np.random.default_rng(14), frames=4).astype(np.float32)
+    mask = np.ones(joints.shape[:3], dtype=bool)
+    joints[1, 0, 3] = np.inf
+    sequence = Sequence("inf", joints, mask, np.arange(4.0))  # bypasses make_sequence on purpose
+    with pytest.raises(PreprocessError, match="sample 'inf': frame 1: person 0 joint 'right_elbow' is marked observed"):
+        preprocess(sequence, WHOLEBODY, "body")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    frames=st.integers(1, 6),
+    missing=st.lists(st.tuples(st.integers(0, 5), st.integers(0, 38)), max_size=30),
+    times=st.lists(st.floats(-5, 5, allow_nan=False), min_size=6, max_size=6),
+    group=st.sampled_from(JOINT_GROUPS),
+    reference=st.sampled_from(["per_frame", "first_frame"]),
+    increasing=st.booleans(),
+)
+def test_preprocess_either_returns_a_complete_sample_or_says_why(frames, missing, times, group, reference, increasing):
+    joints = _wholebody(np.random.default_rng(frames), frames=frames)
+    for frame, joint in missing:
+        if frame < frames:
+            joints[frame, 0, joint] = np.nan
+    frame_time = np.cumsum(np.abs(times[:frames]) + 0.01) if increasing else np.array(times[:frames])
+    sequence = _sequence(joints, frame_time=frame_time)
+    config = PreprocessConfig(num_frames=4, min_complete_frames=1, reference=reference)
+    try:
+        out = preprocess(sequence, WHOLEBODY, group, config)
+    except PreprocessError as error:
+        assert str(error).startswith("sample 's': ")
+        return
+    assert out.joints.shape == (4, 1, get_layout(group).num_joints, 3)
+    assert out.mask.all() and np.isfinite(out.joints).all()
