@@ -21,6 +21,7 @@ reason; bad source files are skipped by the reader and listed. The summary at th
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from collections import Counter
@@ -130,6 +131,25 @@ class BuildResult:
     excluded: int = 0
     failures: list[tuple[str, str]] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """The result as JSON-ready data (``--summary-json``)."""
+        return {
+            "read": self.read,
+            "excluded": self.excluded,
+            "groups": {
+                name: {
+                    "layout": group.layout,
+                    "path": str(group.path),
+                    "kept": group.kept,
+                    "dropped": dict(group.dropped.most_common()),
+                    "splits": group.split_counts,
+                }
+                for name, group in self.groups.items()
+            },
+            "bad_files": [{"file": path, "error": message} for path, message in self.failures],
+            "left_out": [{"file": path, "reason": reason} for path, reason in self.skipped],
+        }
 
     def summary(self, *, max_listed: int = 20) -> str:
         lines = [f"read {self.read} sequences" + (f", {self.excluded} removed by exclude_classes" if self.excluded else "")]
@@ -331,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         help="override a config value, e.g. --set source.path=../shared/data/nw_ucla/all_sqe (repeatable)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--summary-json", metavar="PATH", help="also write the summary as JSON to PATH")
     args = parser.parse_args(argv)
     try:
         result = build_from_yaml(args.config, args.overrides, show_progress=not args.quiet)
@@ -341,6 +362,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(result.summary())
+    if args.summary_json:
+        summary_path = Path(args.summary_json)
+        summary_path.parent.mkdir(parents=True, exist_ok=True)
+        summary_path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        print(f"wrote {summary_path}")
     return 0
 
 

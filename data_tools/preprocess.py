@@ -177,7 +177,8 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
     """Linear interpolation to ``num_frames`` frames evenly spaced from the first to the last frame.
 
     over="time": positions are ``frame_time`` (must strictly increase); over="index": 0..T-1.
-    The first and last output frames are the input's first and last frames exactly. An output
+    The first and last output frames are the input's first and last frames exactly (one output
+    frame: the first). An output
     frame between two inputs is observed only where both neighbours are. The output
     ``frame_time`` holds the resampling instants (evenly spaced between the first and the last
     input timestamp); a one-frame input is repeated, every copy with its timestamp.
@@ -210,7 +211,8 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
             frame_time=np.full(num_frames, times[0], dtype=np.float64),
         )
     targets = np.linspace(positions[0], positions[-1], num_frames)
-    targets[-1] = positions[-1]  # linspace can miss the end by one ulp
+    if num_frames > 1:
+        targets[-1] = positions[-1]  # linspace can miss the end by one ulp
     left = np.clip(np.searchsorted(positions, targets, side="right") - 1, 0, count - 2)
     weight = (targets - positions[left]) / (positions[left + 1] - positions[left])
     weight = np.clip(weight, 0.0, 1.0)

@@ -1,3 +1,4 @@
+import json
 from pathlib import Path
 
 import numpy as np
@@ -144,8 +145,12 @@ def test_cli_runs_prints_a_summary_and_reports_bad_input(raw_file, tmp_path, cap
         yaml.safe_dump({"source": {"path": str(raw_file)}, "output": str(tmp_path / "out_{group}.h5"),
                         "groups": ["body"], "preprocess": {"num_frames": 4}})
     )
-    assert main([str(config_path), "--quiet", "--set", "preprocess.num_frames=12"]) == 0
+    summary_json = tmp_path / "summary.json"
+    assert main([str(config_path), "--quiet", "--set", "preprocess.num_frames=12", "--summary-json", str(summary_json)]) == 0
     assert "body             6 kept" in capsys.readouterr().out
+    summary = json.loads(summary_json.read_text())
+    assert summary["groups"]["body"]["kept"] == 6
+    assert summary["groups"]["body"]["dropped"] == {"fewer than 3 complete frames": 1}
     with open_dataset(tmp_path / "out_body.h5") as dataset:
         assert (dataset.num_frames == 12).all()
     assert main([str(config_path), "--quiet", "--set", f"source.path={tmp_path / 'nothing.h5'}"]) == 2

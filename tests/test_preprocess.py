@@ -115,6 +115,7 @@ def test_resample_keeps_endpoints_exactly_and_interpolates_over_time():
     over_index = resample(sequence, 5, over="index")
     np.testing.assert_array_equal(over_index.joints[2], joints[1])
     np.testing.assert_allclose(over_index.frame_time, [0.0, 0.5, 1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(resample(sequence, 1).joints[0], joints[0])
     single = resample(_sequence(joints[:1]), 6)
     assert single.joints.shape[0] == 6 and np.all(single.joints == joints[0])
 
