@@ -3,6 +3,10 @@
 A raw sequence (camera coordinates, missing joints as NaN + mask) becomes a training sample for one
 joint group by :func:`preprocess`, which chains the steps in this order:
 
+0. :func:`main_persons` (several persons only): person 0 is kept; another person is kept when its
+   group is complete in at least ``min_person_share`` of person 0's complete frames, else it is
+   made absent (a noise body or a passer-by seen for a few frames must not cost the main person's
+   frames).
 1. ``usable_frames``: a frame is kept when every joint of the group is observed for every person
    present in the sequence, and (for the body frame) the four body-frame joints of person 0 are
    observed. :func:`drop_incomplete_frames` keeps only those frames.
@@ -71,6 +75,7 @@ class PreprocessConfig:
         output frame and applied to all (``first_frame``).
     resample_over: interpolate over ``frame_time`` (gaps left by dropped frames keep their length)
         or over the kept frames' ``index`` (gaps collapse).
+    min_person_share: see :func:`main_persons` (only matters for M > 1).
     """
 
     num_frames: int = 32
@@ -78,8 +83,11 @@ class PreprocessConfig:
     normalize: Literal["body_frame", "ntu", "none"] = "body_frame"
     reference: Literal["per_frame", "first_frame"] = "per_frame"
     resample_over: Literal["time", "index"] = "time"
+    min_person_share: float = 0.5
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.min_person_share <= 1.0:
+            raise ValueError(f"min_person_share must be within 0..1, got {self.min_person_share}")
         if self.num_frames < 1:
             raise ValueError(f"num_frames must be >= 1, got {self.num_frames}")
         if self.min_complete_frames < 1:
@@ -151,6 +159,31 @@ def complete_frames(mask: np.ndarray, joints: tuple[int, ...] | list[int] | None
     if not present.any():
         return np.zeros(mask.shape[0], dtype=bool)
     return selected[:, present].all(axis=(1, 2))
+
+
+def main_persons(
+    mask: np.ndarray, joints: tuple[int, ...] | list[int] | None = None, min_person_share: float = 0.5
+) -> np.ndarray:
+    """mask: (T, M, V) -> (M,) bool, the persons a sample keeps: person 0 when present, and every
+    other person whose ``joints`` are complete in at least ``min_person_share`` of the frames where
+    person 0's are."""
+    selected = mask if joints is None else mask[:, :, list(joints)]
+    complete = selected.all(axis=2)  # (T, M)
+    keep = present_persons(mask)
+    main_frames = complete[:, 0]
+    reference = int(main_frames.sum())
+    for person in range(1, mask.shape[1]):
+        if keep[person]:
+            shared = int((complete[:, person] & main_frames).sum())
+            keep[person] = reference > 0 and shared >= min_person_share * reference
+    return keep
+
+
+def drop_persons(sequence: Sequence, keep: np.ndarray) -> Sequence:
+    """Make the persons where ``keep`` (M,) is False absent (NaN, mask False)."""
+    mask = sequence.mask & keep[None, :, None]
+    joints = np.where(mask[..., None], sequence.joints, np.float32(np.nan)).astype(np.float32)
+    return dataclasses.replace(sequence, joints=joints, mask=mask)
 
 
 def keep_frames(sequence: Sequence, keep: np.ndarray) -> Sequence:
@@ -470,6 +503,10 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
             f"{where}: frame {frame}: person {person} joint '{layout.joint_names[joint]}' is marked observed "
             "but its coordinates are not finite"
         )
+    if sequence.joints.shape[1] > 1:
+        keep = main_persons(sequence.mask, group_indices(layout, group), config.min_person_share)
+        if not np.array_equal(keep, present_persons(sequence.mask)):
+            sequence = drop_persons(sequence, keep)
     usable = usable_frames(sequence, layout, group, config.normalize)
     count = int(usable.sum())
     if count < config.min_complete_frames:

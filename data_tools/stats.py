@@ -5,7 +5,8 @@
 
 Definitions (thesis Section 6.3; a *skeleton* is one person detected in one frame, i.e. with at
 least one joint of the layout observed; a frame is *complete* for a group when every joint of the
-group is observed for every person present in the sequence, as in data_tools.preprocess):
+group is observed for every person the sample keeps, as in data_tools.preprocess: person 0, and
+another person only when complete in at least ``min_person_share`` of person 0's complete frames):
 
 MSPS   mean skeletons per sample: skeletons in the dataset / samples (group independent).
 MZJ    mean zero joints, %: over all skeletons of the dataset, the share of the group's joints that
@@ -27,7 +28,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from data_tools.preprocess import complete_frames, group_indices
+from data_tools.preprocess import complete_frames, group_indices, main_persons
 from jaxshift.dataset import Dataset, DatasetError, open_dataset
 from jaxshift.progress import Progress
 from jaxshift.skeleton import JOINT_GROUPS, Layout, get_layout
@@ -135,6 +136,7 @@ def quality_report(
     split: str | None = None,
     groups: list[str] | tuple[str, ...] | None = None,
     min_complete_frames: int = 3,
+    min_person_share: float = 0.5,
     show_progress: bool = False,
 ) -> QualityReport:
     """The quality figures of ``dataset`` (a path or an open Dataset); see the module docstring.
@@ -144,14 +146,19 @@ def quality_report(
     """
     opened = open_dataset(dataset) if not isinstance(dataset, Dataset) else dataset
     try:
-        return _report(opened, split, groups, min_complete_frames, show_progress)
+        return _report(opened, split, groups, min_complete_frames, min_person_share, show_progress)
     finally:
         if opened is not dataset:
             opened.close()
 
 
 def _report(
-    dataset: Dataset, split: str | None, groups: list[str] | tuple[str, ...] | None, min_frames: int, show_progress: bool
+    dataset: Dataset,
+    split: str | None,
+    groups: list[str] | tuple[str, ...] | None,
+    min_frames: int,
+    min_person_share: float,
+    show_progress: bool,
 ) -> QualityReport:
     layout = get_layout(dataset.info.layout)
     names = list(groups) if groups else report_groups(layout)
@@ -186,7 +193,8 @@ def _report(
                 frames = mask.shape[0]
                 for name, index in indices.items():
                     missing[name] += (~mask[:, :, index])[detected].sum(axis=0)
-                    complete = int(complete_frames(mask, index).sum())
+                    persons = main_persons(mask, index, min_person_share) if mask.shape[1] > 1 else slice(None)
+                    complete = int(complete_frames(mask[:, persons], index).sum())
                     full_share[name] += complete / frames if frames else 0.0
                     valid[name][sample] = complete >= min_frames
             bar.update(stop - start)

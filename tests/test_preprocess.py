@@ -16,6 +16,7 @@ from data_tools.preprocess import (
     drop_incomplete_frames,
     group_indices,
     group_layout,
+    main_persons,
     motion_stream,
     ntu_pre_normalize,
     preprocess,
@@ -292,3 +293,22 @@ def test_preprocess_either_returns_a_complete_sample_or_says_why(frames, missing
         return
     assert out.joints.shape == (4, 1, get_layout(group).num_joints, 3)
     assert out.mask.all() and np.isfinite(out.joints).all()
+
+
+def test_a_briefly_seen_second_person_does_not_cost_the_main_persons_frames():
+    joints = _wholebody(np.random.default_rng(15), frames=10, persons=2)
+    noise = joints.copy()
+    noise[2:, 1] = np.nan  # a noise body seen in 2 of 10 frames
+    body = group_indices(WHOLEBODY, "body")
+    sequence = _sequence(noise)
+    assert main_persons(sequence.mask, body).tolist() == [True, False]
+    out = preprocess(sequence, WHOLEBODY, "body", PreprocessConfig(num_frames=10))
+    assert out.frame_time.tolist() == list(range(10)) and not out.mask[:, 1].any()
+    partner = joints.copy()
+    partner[[3, 7], 1] = np.nan  # a real partner missed in 2 frames
+    sequence = _sequence(partner)
+    assert main_persons(sequence.mask, body).tolist() == [True, True]
+    out = preprocess(sequence, WHOLEBODY, "body", PreprocessConfig(num_frames=8))
+    assert out.mask.all() and out.frame_time[-1] == 9.0
+    strict = PreprocessConfig(num_frames=8, min_person_share=0.9)
+    assert not preprocess(sequence, WHOLEBODY, "body", strict).mask[:, 1].any()

@@ -87,3 +87,12 @@ def test_stats_of_real_ntu_samples(tmp_path):
     # 103 + 82 + 2 * 70 + 100 + 71 + 124 skeletons: the two-person sample has both bodies in every frame.
     assert report.msps == pytest.approx((103 + 82 + 140 + 100 + 71 + 124) / 6)
     assert report.groups["ntu"].valid["total"] == 6
+
+
+def test_a_noise_body_does_not_make_frames_incomplete(tmp_path):
+    joints = np.random.default_rng(1).normal(size=(6, 2, 39, 3))
+    joints[1:, 1] = np.nan  # second body seen in one frame only
+    path = write_dataset(tmp_path / "two.h5", [make_sequence("a", joints)], DatasetInfo("wholebody", 2, ("X",)))
+    report = quality_report(path)
+    assert report.msps == 7.0 and report.groups["body"].mfsf == 100.0
+    assert quality_report(path, min_person_share=0.0).groups["body"].mfsf == pytest.approx(100 / 6)
