@@ -21,6 +21,7 @@ reason; bad source files are skipped by the reader and listed. The summary at th
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import re
 import sys
@@ -203,6 +204,17 @@ def _open_source(config: SourceConfig) -> _Source:
         reader = get_reader(config.format)
     except KeyError as error:
         raise BuildError(f"source.format: {error.args[0]}; or 'dataset' for a jaxshift dataset file") from None
+    function = reader.resolve() if hasattr(reader, "resolve") else reader
+    try:
+        inspect.signature(function).bind(config.path, **config.options)
+    except TypeError as error:
+        accepted = [
+            name for name, parameter in list(inspect.signature(function).parameters.items())[1:]
+            if parameter.kind in (parameter.KEYWORD_ONLY, parameter.POSITIONAL_OR_KEYWORD)
+        ]
+        raise BuildError(
+            f"source.options: {error} for reader '{config.format}'; it accepts: {', '.join(accepted) or 'no options'}"
+        ) from None
     source = reader(config.path, **config.options)
     return _Source(
         source.info,
@@ -262,6 +274,11 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
             if config.limit is not None and result.read >= config.limit:
                 break
             result.read += 1
+            problem = _shape_problem(sequence, source.info, layout)
+            if problem:
+                result.failures.append((sequence.source_file or sequence.sample_id, problem))
+                bar.update(1, bad_files=len(source.failures))
+                continue
             if relabel is not None:
                 if sequence.label not in relabel:
                     result.excluded += 1
@@ -297,6 +314,20 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
         )
         write_dataset(group_result.path, group_samples, info, {name: list(values) for name, values in splits.items()})
     return result
+
+
+def _shape_problem(sequence: Sequence, info: DatasetInfo, layout: Any) -> str:
+    """Why ``sequence`` does not fit the source's declared layout, persons and classes ("" if it does)."""
+    _, persons, joints, _ = sequence.joints.shape
+    where = f"sample '{sequence.sample_id}'"
+    if joints != layout.num_joints or persons != info.num_persons:
+        return (
+            f"{where}: has M={persons}, V={joints}; the source declares M={info.num_persons}, "
+            f"V={layout.num_joints} (layout '{layout.name}')"
+        )
+    if not -1 <= sequence.label < len(info.class_names):
+        return f"{where}: label {sequence.label} outside 0..{len(info.class_names) - 1}"
+    return ""
 
 
 def _describe(build_config: BuildConfig) -> str:

@@ -117,6 +117,9 @@ def test_reader_source_failures_are_skipped_and_listed(monkeypatch, tmp_path):
         return SourceData(DatasetInfo("wholebody", 1, ("WALK", "STOP")), stream(), failures)
 
     monkeypatch.setitem(READERS, "fake", read_fake)
+    wrong = _config(Path("in"), tmp_path, source={"format": "fake", "path": "in", "options": {"worse": 2}})
+    with pytest.raises(BuildError, match="source.options: .*'worse'.* for reader 'fake'; it accepts: bad"):
+        build_datasets(wrong, show_progress=False)
     config = _config(Path("in"), tmp_path, groups=["body"], source={"format": "fake", "path": "in", "options": {"bad": 2}})
     result = build_datasets(config, show_progress=False)
     assert result.groups["body"].kept == 3
@@ -155,6 +158,9 @@ def test_cli_runs_prints_a_summary_and_reports_bad_input(raw_file, tmp_path, cap
         assert (dataset.num_frames == 12).all()
     assert main([str(config_path), "--quiet", "--set", f"source.path={tmp_path / 'nothing.h5'}"]) == 2
     assert "nothing.h5: no such dataset file" in capsys.readouterr().err
+    missing_dir = tmp_path / "no_skeletons"
+    assert main([str(config_path), "--quiet", "--set", "source.format=ntu", "--set", f"source.path={missing_dir}"]) == 2
+    assert str(missing_dir) in capsys.readouterr().err
     with pytest.raises(SystemExit) as caught:
         main(["--help"])
     assert caught.value.code == 0 and "--set" in capsys.readouterr().out
@@ -209,3 +215,21 @@ def test_nw_ucla_builds_the_standard_cross_view_protocol(tmp_path):
         assert (dataset.num_frames == 52).all()
         first = dataset.sequence(0)
         np.testing.assert_allclose(first.joints[0, 0, get_layout("kinect_v1").index("shoulder_center")], 0.0, atol=1e-6)
+
+
+def test_sequences_that_do_not_fit_the_source_are_bad_input(monkeypatch, tmp_path):
+    good = _raw_sequences()[0]
+    short = make_sequence("short", np.zeros((4, 1, 15, 3)), source_file="short.json")
+    unknown_class = make_sequence("label", good.joints, label=5, source_file="label.json")
+
+    def read_mixed(path):
+        return SourceData(DatasetInfo("wholebody", 1, ("WALK", "STOP")), iter([good, short, unknown_class]))
+
+    monkeypatch.setitem(READERS, "mixed", read_mixed)
+    config = _config(Path("in"), tmp_path, groups=["body"], source={"format": "mixed", "path": "in"})
+    result = build_datasets(config, show_progress=False)
+    assert result.groups["body"].kept == 1
+    assert result.failures == [
+        ("short.json", "sample 'short': has M=1, V=15; the source declares M=1, V=39 (layout 'wholebody')"),
+        ("label.json", "sample 'label': label 5 outside 0..1"),
+    ]
