@@ -211,10 +211,9 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
 
     over="time": positions are ``frame_time`` (must strictly increase); over="index": 0..T-1.
     The first and last output frames are the input's first and last frames exactly (one output
-    frame: the first). An output
-    frame between two inputs is observed only where both neighbours are. The output
-    ``frame_time`` holds the resampling instants (evenly spaced between the first and the last
-    input timestamp); a one-frame input is repeated, every copy with its timestamp.
+    frame: the first). An output frame between two inputs is observed only where both neighbours
+    are. The output ``frame_time`` holds the resampling instants (evenly spaced between the first
+    and the last input timestamp); a one-frame input is repeated, every copy with its timestamp.
     """
     if num_frames < 1:
         raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample to {num_frames} frames")
@@ -223,12 +222,14 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
         raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample an empty sequence")
     times = sequence.frame_time.astype(np.float64)
     if over == "time":
-        steps = np.diff(times)
-        if np.any(~np.isfinite(times)) or np.any(steps <= 0):
-            bad = int(np.flatnonzero(~np.isfinite(times[1:]) | (steps <= 0))[0]) + 1 if count > 1 else 0
+        bad_frames = ~np.isfinite(times)
+        bad_frames[1:] |= ~(np.diff(times) > 0)
+        if bad_frames.any():
+            bad = int(np.flatnonzero(bad_frames)[0])
+            previous = f"{times[bad - 1]} then " if bad else ""
             raise PreprocessError(
                 f"sample '{sequence.sample_id}': frame {bad}: frame_time must be finite and strictly "
-                f"increasing to resample over time, got {times[bad - 1] if bad else None} then {times[bad]}"
+                f"increasing to resample over time, got {previous}{times[bad]}"
             )
         positions = times
     elif over == "index":

@@ -133,6 +133,11 @@ def test_resample_rejects_non_increasing_time_naming_the_frame():
     sequence = _sequence(np.zeros((3, 1, 15, 3)), "bad", frame_time=np.array([0.0, 2.0, 2.0]))
     with pytest.raises(PreprocessError, match="sample 'bad': frame 2: frame_time"):
         resample(sequence, 4)
+    for times, frame in (([np.nan, 1.0, 2.0], 0), ([0.0, np.nan, 2.0], 1), ([0.0, 1.0, np.inf], 2)):
+        sequence = _sequence(np.zeros((3, 1, 15, 3)), "bad", frame_time=np.array(times))
+        with pytest.raises(PreprocessError, match=f"frame {frame}: frame_time must be finite"):
+            resample(sequence, 4)
+    assert resample(sequence, 4, over="index").num_frames == 4
 
 
 def test_dropping_incomplete_frames_and_validity():
@@ -273,7 +278,7 @@ def test_observed_joints_must_be_finite():
 @given(
     frames=st.integers(1, 6),
     missing=st.lists(st.tuples(st.integers(0, 5), st.integers(0, 38)), max_size=30),
-    times=st.lists(st.floats(-5, 5, allow_nan=False), min_size=6, max_size=6),
+    times=st.lists(st.floats(-5, 5) | st.just(float("nan")), min_size=6, max_size=6),
     group=st.sampled_from(JOINT_GROUPS),
     reference=st.sampled_from(["per_frame", "first_frame"]),
     increasing=st.booleans(),
