@@ -357,6 +357,18 @@ def _splits_for(
     return splits
 
 
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+def shipped_config(name: str) -> Path:
+    """The path of a config shipped in data_tools/configs, e.g. ``shipped_config("hrc_groups")``."""
+    path = CONFIG_DIR / (name if name.endswith(".yaml") else f"{name}.yaml")
+    if not path.exists():
+        known = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.yaml") if not p.stem.startswith("synth_")))
+        raise BuildError(f"no shipped build config '{name}'; known: {known}")
+    return path
+
+
 def load_config(path: str | Path, overrides: list[str] | None = None) -> BuildConfig:
     """Load and validate a build config; ``overrides`` are ``key=value`` strings (``--set``)."""
     merged: dict = {}

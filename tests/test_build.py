@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from conftest import shared_path
-from data_tools.build import BuildConfig, BuildError, build_datasets, load_config, main
+from data_tools.build import BuildConfig, BuildError, build_datasets, load_config, main, shipped_config
 from data_tools.readers import READERS
 from data_tools.readers.common import SourceData
 from jaxshift.config import ConfigError, build
@@ -164,6 +164,12 @@ def test_cli_runs_prints_a_summary_and_reports_bad_input(raw_file, tmp_path, cap
     with pytest.raises(SystemExit) as caught:
         main(["--help"])
     assert caught.value.code == 0 and "--set" in capsys.readouterr().out
+
+
+def test_shipped_config_lookup():
+    assert shipped_config("hrc_groups") == CONFIGS / "hrc_groups.yaml"
+    with pytest.raises(BuildError, match="no shipped build config 'hrc'; known: hrc_groups, nw_ucla"):
+        shipped_config("hrc")
 
 
 def test_shipped_configs_load():
