@@ -168,7 +168,7 @@ def test_cli_runs_prints_a_summary_and_reports_bad_input(raw_file, tmp_path, cap
 
 def test_shipped_config_lookup():
     assert shipped_config("hrc_groups") == CONFIGS / "hrc_groups.yaml"
-    with pytest.raises(BuildError, match="no shipped build config 'hrc'; known: hrc_groups, nw_ucla"):
+    with pytest.raises(BuildError, match="no shipped build config 'hrc'; known: hrc_groups, ntu60, "):
         shipped_config("hrc")
 
 
