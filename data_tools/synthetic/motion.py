@@ -196,9 +196,12 @@ def walk(m: Motion, weight: np.ndarray, *, heading: float, speed: float = 1.0, s
 
 def idle_sway(m: Motion, weight: np.ndarray, *, arm_sway: float = 0.1) -> None:
     """Standing still but alive: weight shifts, small arm sway (the REST of the collaborative set)."""
-    cycles = float(m.rng.uniform(1.0, 4.0))
+    # Sway at the pace of a walk's arm swing, in or out of phase between the arms, so that the hands
+    # alone cannot tell resting from walking.
+    cycles = float(m.rng.uniform(2.0, 5.0))
+    phase = float(m.rng.uniform(0.0, 2.0 * np.pi))
     m.swing("spine_lateral", 0.05, cycles * 0.5, weight)
-    for side in ("r", "l"):
-        m.swing(f"{side}_shoulder_flex", arm_sway, cycles, weight)
+    for side, offset in (("r", 0.0), ("l", float(m.rng.choice([0.0, np.pi])))):
+        m.swing(f"{side}_shoulder_flex", arm_sway, cycles, weight, phase=phase + offset)
         m.swing(f"{side}_hip_abd", 0.03, cycles * 0.5, weight)
     m.root[:, 0] += 0.02 * np.sin(2.0 * np.pi * cycles * 0.5 * m.u) * weight
