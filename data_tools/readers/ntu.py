@@ -186,16 +186,21 @@ def _read_body(lines: _Lines, label: str) -> NtuBody:
     joint_count = parse_int(count_tokens[0], path, f"{where_count} ({label})", "joint count")
     if joint_count != NUM_JOINTS:
         raise ReadError(path, f"{where_count} ({label})", f"expected {NUM_JOINTS} joints, got {joint_count}")
-    values = np.empty((NUM_JOINTS, _JOINT_FIELDS), dtype=np.float64)
-    for joint in range(NUM_JOINTS):
-        joint_where, joint_tokens = lines.fields(_JOINT_FIELDS, f"joint {joint + 1} of {label}")
-        joint_where = f"{joint_where} ({label}, joint {joint + 1})"
-        for column, token in enumerate(joint_tokens[:-1]):
-            values[joint, column] = parse_float(token, path, joint_where, _JOINT_FIELD_NAMES[column])
-        state = parse_int(joint_tokens[-1], path, joint_where, "trackingState")
-        if state not in (0, 1, 2):
-            raise ReadError(path, joint_where, f"trackingState: expected 0, 1 or 2, got {state}")
-        values[joint, -1] = state
+    start = lines.position
+    values = _joint_block(lines)
+    if values is None:
+        # The fast path refused the block: parse it token by token to name the bad line and value.
+        lines.position = start
+        values = np.empty((NUM_JOINTS, _JOINT_FIELDS), dtype=np.float64)
+        for joint in range(NUM_JOINTS):
+            joint_where, joint_tokens = lines.fields(_JOINT_FIELDS, f"joint {joint + 1} of {label}")
+            joint_where = f"{joint_where} ({label}, joint {joint + 1})"
+            for column, token in enumerate(joint_tokens[:-1]):
+                values[joint, column] = parse_float(token, path, joint_where, _JOINT_FIELD_NAMES[column])
+            state = parse_int(joint_tokens[-1], path, joint_where, "trackingState")
+            if state not in (0, 1, 2):
+                raise ReadError(path, joint_where, f"trackingState: expected 0, 1 or 2, got {state}")
+            values[joint, -1] = state
     return NtuBody(
         body_id=integers[0],
         clipped_edges=integers[1],
@@ -212,6 +217,24 @@ def _read_body(lines: _Lines, label: str) -> NtuBody:
         orientation=values[:, 7:11],
         joint_tracking=values[:, 11].astype(np.int64),
     )
+
+
+def _joint_block(lines: _Lines) -> np.ndarray | None:
+    """The next 25 joint lines as a (25, 12) array in one numpy conversion, or None when anything is off
+    (then the caller re-parses slowly for the error message). Full NTU has ~57k files: this is most of the time."""
+    block = lines.lines[lines.position: lines.position + NUM_JOINTS]
+    if len(block) != NUM_JOINTS or any(len(tokens) != _JOINT_FIELDS for _, tokens in block):
+        return None
+    if any(tokens[-1] not in ("0", "1", "2") for _, tokens in block):
+        return None
+    try:
+        values = np.array([tokens for _, tokens in block], dtype=np.float64)
+    except ValueError:
+        return None
+    if not np.isfinite(values).all():
+        return None
+    lines.position += NUM_JOINTS
+    return values
 
 
 _BODY_INT_FIELDS = (
