@@ -186,3 +186,10 @@ def test_bad_names_and_options_are_clear(tmp_path: Path) -> None:
         READERS["ntu"](tmp_path)
     with pytest.raises(ValueError, match="layout"):
         READERS["ntu"](tmp_path, layout="wholebody")
+
+
+def test_a_file_without_any_body_is_a_failure_not_an_empty_sample(tmp_path: Path) -> None:
+    write(tmp_path, "S001C001P001R001A001.skeleton", "3\n0\n0\n0\n")
+    source = READERS["ntu"](tmp_path)
+    assert list(source.sequences) == []
+    assert "no joint observed in any of 3 frames" in source.failures[0][1]

@@ -52,9 +52,9 @@ def collect(
     failures: list[tuple[str, str]],
     name: Callable[[Any], str] = str,
 ) -> Iterator[Sequence]:
-    """Yield ``read_one(item)`` for each item; a ReadError (or a Sequence the schema rejects) is recorded in
-    ``failures`` as (``name(item)``, message) and the item skipped. ``read_one`` may return None for an item
-    it skips on purpose."""
+    """Yield ``read_one(item)`` for each item; a ReadError, a Sequence the schema rejects, or one in which
+    no joint was observed at all is recorded in ``failures`` as (``name(item)``, message) and the item
+    skipped. ``read_one`` may return None for an item it skips on purpose."""
     for item in items:
         try:
             sequence = read_one(item)
@@ -64,8 +64,14 @@ def collect(
         except DatasetError as error:
             failures.append((name(item), f"{name(item)}: {error}"))
             continue
-        if sequence is not None:
-            yield sequence
+        if sequence is None:
+            continue
+        if not sequence.mask.any():
+            # An empty recording would pass as a sample of nothing; say so instead of storing it.
+            failures.append((name(item), f"{sequence.source_file or name(item)}: no joint observed in any of "
+                             f"{sequence.num_frames} frames; expected at least one detected person"))
+            continue
+        yield sequence
 
 
 def load_json(path: Path) -> Any:
