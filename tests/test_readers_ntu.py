@@ -193,3 +193,11 @@ def test_a_file_without_any_body_is_a_failure_not_an_empty_sample(tmp_path: Path
     source = READERS["ntu"](tmp_path)
     assert list(source.sequences) == []
     assert "no joint observed in any of 3 frames" in source.failures[0][1]
+
+
+def test_untracked_joints_are_kept_by_default_and_masked_on_request(tmp_path: Path) -> None:
+    text = good_text().replace(" 0.9 2\r\n", " 0.9 0\r\n", 1)  # joint 1 of frame 1: not tracked
+    path = write(tmp_path, "S001C001P001R001A001.skeleton", text)
+    kept, _ = select_bodies(read_ntu_skeleton(path))
+    _, masked = select_bodies(read_ntu_skeleton(path), untracked="missing")
+    assert np.isfinite(kept[0, 0, 0]).all() and not masked[0, 0, 0] and masked.sum() == 2 * 25 - 1

@@ -57,3 +57,10 @@ def test_label_maps(tmp_path: Path) -> None:
     (tmp_path / "gap.txt").write_text("wave\n\npoint\n")
     with pytest.raises(ReadError, match="line 2"):
         read_class_names(tmp_path / "gap.txt")
+
+
+def test_read_error_survives_pickling_for_worker_processes() -> None:
+    import pickle
+
+    error = pickle.loads(pickle.dumps(ReadError("a.json", "line 2", "expected a list")))
+    assert str(error) == "a.json: line 2: expected a list" and error.path == "a.json" and error.where == "line 2"

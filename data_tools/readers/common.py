@@ -24,8 +24,13 @@ class ReadError(ValueError):
     def __init__(self, path: str | Path, where: str, message: str) -> None:
         self.path = str(path)
         self.where = where
+        self.message = message
         location = f"{self.path}: {where}" if where else self.path
         super().__init__(f"{location}: {message}")
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str]]:
+        # The default would call ReadError(full_text) and fail: needed to cross process boundaries.
+        return (type(self), (self.path, self.where, self.message))
 
 
 @dataclass(frozen=True)
