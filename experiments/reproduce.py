@@ -34,7 +34,7 @@ import yaml
 
 from experiments import fusion_search, thesis
 from jaxshift.config import ConfigError, build, load_yaml, merge, to_dict
-from jaxshift.evaluate import compute_metrics, score_checkpoint
+from jaxshift.evaluate import score_checkpoint
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 
@@ -65,7 +65,7 @@ class ReproduceConfig:
     pretrain: TrainingStage = field(default_factory=lambda: TrainingStage("experiments/configs/pretrain_{group}.yaml"))
     finetune: TrainingStage = field(default_factory=lambda: TrainingStage("experiments/configs/finetune_{group}.yaml"))
     fusion: dict[str, Any] = field(default_factory=dict)
-    compilation_cache: bool = True
+    compilation_cache: str | None = "results/jax_cache"
 
     def __post_init__(self) -> None:
         unknown = [g for g in self.groups if g not in thesis.NETWORKS]
@@ -167,9 +167,9 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
         raise ConfigError(f"{out} is not empty: choose another --out, or --resume to keep its finished steps")
     out.mkdir(parents=True, exist_ok=True)
     if config.compilation_cache:
-        # The ten training runs and five scorings repeat many identical XLA programs (left and right
-        # hand share shapes; pre-training and fine-tuning share the forward pass).
-        jax.config.update("jax_compilation_cache_dir", str(out / "jax_cache"))
+        # Compiling the train steps dominates a small preset's time; left and right hand share their
+        # programs within a run, and a second run finds every program compiled.
+        jax.config.update("jax_compilation_cache_dir", config.compilation_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     log = _Log()
     groups = config.groups
@@ -209,16 +209,9 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
                 runs / f"finetune_{group}", resume,
             )
 
-    with log.step("score pre-trained networks"):
-        report["table_6_3"] = {}
-        for group in groups:
-            metrics = compute_metrics(_score(pretrained[group], group), topk=(1, 5))
-            report["table_6_3"][group] = {
-                "top1": 100 * metrics.top(1), "top5": 100 * metrics.top(5), "num_samples": metrics.num_samples,
-                "split": pretrained[group]["config"]["data"]["split"],
-                "best_epoch": pretrained[group]["summary"]["best_epoch"],
-                "epochs": pretrained[group]["config"]["epochs"],
-            }
+    # Table 6.3 from the trainer's own evaluation of the best epoch on the test split (same top-k
+    # tie rule as jaxshift.evaluate), which spares five more compilations of a scoring function.
+    report["table_6_3"] = {group: _pretrain_result(pretrained[group]) for group in groups}
     with log.step("score fine-tuned networks and fuse"):
         scores = {group: _score(finetuned[group], group) for group in groups}
         # A real fusion_search config: `python -m experiments.fusion_search OUT/fusion/fusion.yaml`
@@ -246,6 +239,16 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
     (out / "report.json").write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n")
     (out / "report.md").write_text("\n".join(report_markdown(report)) + "\n")
     return report
+
+
+def _pretrain_result(run_: dict[str, Any]) -> dict[str, Any]:
+    summary = run_["summary"]
+    records = [json.loads(line) for line in (Path(run_["run_dir"]) / "metrics.jsonl").read_text().splitlines() if line]
+    best = next(record for record in records if record["epoch"] == summary["best_epoch"])
+    return {
+        "top1": best["val_top1"], "top5": best.get("val_top5"), "num_samples": summary["val_samples"],
+        "split": run_["config"]["data"]["split"], "best_epoch": summary["best_epoch"], "epochs": run_["config"]["epochs"],
+    }
 
 
 def _hyper_parameters(run_: dict[str, Any]) -> dict[str, Any]:

@@ -137,3 +137,47 @@ def test_confusion_without_matplotlib_writes_csv_and_one_notice(tmp_path, monkey
     assert stream.getvalue() == plots.MATPLOTLIB_NOTICE + "\n"
     with pytest.raises(ValueError, match=r"confusion matrix must be \(4, 4\), got \(3, 3\)"):
         plots.save_confusion(np.eye(3), CLASSES, tmp_path / "bad")
+
+
+# ---------------------------------------------------------------------------------------------
+# score_checkpoint: a real (untrained) Shift-GCN on a small group dataset
+
+
+@pytest.mark.heavy
+def test_score_checkpoint_matches_direct_apply_and_keeps_ids(tmp_path) -> None:
+    import dataclasses
+
+    import jax
+
+    from jaxshift import checkpoint, model
+    from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
+    from jaxshift.evaluate import ScoresError, score_checkpoint
+
+    rng = np.random.default_rng(0)
+    sequences = [
+        make_sequence(f"s{subject}_r{i}", rng.normal(size=(8, 1, 12, 3)), label=i % 4, subject=subject)
+        for subject in (1, 6) for i in range(5)
+    ]
+    subjects = ["train" if s.subject == 1 else "val" for s in sequences]
+    dataset = write_dataset(tmp_path / "right.h5", sequences, DatasetInfo("right_hand", 1, CLASSES),
+                            {"subjects": subjects})
+    config = model.ModelConfig(num_classes=4, num_joints=12)
+    params, state = model.init(jax.random.key(0), config)
+    meta = {"model_config": dataclasses.asdict(config), "class_names": list(CLASSES), "layout": "right_hand"}
+    path = checkpoint.save(tmp_path / "best.ckpt", params=params, state=state, meta=meta)
+
+    # batch_size 3 over 5 samples: a full batch and a padded one, through one compiled function.
+    scores = score_checkpoint(path, dataset, split="subjects", subset="val", batch_size=3, name="right")
+    assert scores.sample_ids.tolist() == [f"s6_r{i}" for i in range(5)]
+    np.testing.assert_array_equal(scores.labels, [0, 1, 2, 3, 0])
+    x = np.stack([s.joints for s in sequences[5:]]).transpose(0, 2, 1, 3, 4)  # (N, T, M, V, C) -> (N, M, T, V, C)
+    logits, _ = model.apply(config, params, state, x, train=False)
+    np.testing.assert_allclose(scores.scores, np.asarray(jax.nn.softmax(logits, axis=-1)), rtol=1e-5, atol=1e-6)
+    assert len(score_checkpoint(path, dataset, batch_size=3)) == 10  # no split: every sample
+
+    with pytest.raises(ValueError, match="give both split and subset"):
+        score_checkpoint(path, dataset, split="subjects")
+    other = checkpoint.save(tmp_path / "other.ckpt", params=params, state=state,
+                            meta=meta | {"class_names": ["W", "X", "Y", "Z"]})
+    with pytest.raises(ScoresError, match="the checkpoint was trained on classes"):
+        score_checkpoint(other, dataset, split="subjects", subset="val")
