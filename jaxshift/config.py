@@ -75,6 +75,10 @@ def _convert(annotation: Any, value: Any, source: _Source, path: tuple[str, ...]
         options = get_args(annotation)
         if value is None and type(None) in options:
             return None
+        present = [option for option in options if option is not type(None)]
+        if len(present) == 1 and dataclasses.is_dataclass(present[0]):
+            # An optional config section: its own error (which field, what rule) says more than "expected X | None".
+            return _convert(present[0], value, source, path)
         errors = []
         for option in options:
             if option is type(None):

@@ -224,15 +224,22 @@ def iterate(
     *,
     prefetch: int = 2,
     place: Placer = default_placer,
+    pad: bool = True,
 ) -> Iterator[Batch]:
     """Device batches for ``index_batches``, prepared ``prefetch`` ahead on a background thread.
+
+    pad: zero-pad short batches to ``batch_size`` (evaluation); training passes False so that a short
+    final batch (drop_last off) stays short, as in the reference, instead of feeding zeros to BN.
 
     The thread does the host gather and the host-to-device copy, so the train step (which releases
     the GIL while XLA runs) never waits for them. Closing the generator early stops the thread.
     """
+    def prepare(indices: np.ndarray) -> Batch:
+        return place(*gather(subset, indices, batch_size if pad else len(indices)))
+
     if prefetch == 0:
         for indices in index_batches:
-            yield place(*gather(subset, indices, batch_size))
+            yield prepare(indices)
         return
     ready: queue.Queue = queue.Queue(maxsize=prefetch)
     stop = threading.Event()
@@ -241,7 +248,7 @@ def iterate(
     def produce() -> None:
         try:
             for indices in index_batches:
-                item = place(*gather(subset, indices, batch_size))
+                item = prepare(indices)
                 while not stop.is_set():
                     try:
                         ready.put(item, timeout=0.1)

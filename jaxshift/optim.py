@@ -137,7 +137,9 @@ def make_sgd(config: OptimConfig, params: Mapping[str, Any], trainable: Iterable
     unknown = sorted(chosen - set(flat))
     if unknown:
         raise KeyError(f"trainable names not in the parameters: {unknown[:5]}")
-    names = tuple(name for name in flat if name in chosen)
+    # Sorted, so the same parameters give an equal (cache-hitting) SGD whatever order the tree came in
+    # (jit outputs and loaded checkpoints order dict keys differently).
+    names = tuple(sorted(chosen))
     return SGD(
         names=names,
         decays=tuple(weight_decay_for(name, config) for name in names),

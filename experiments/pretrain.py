@@ -1,0 +1,64 @@
+"""Train a Shift-GCN from scratch on one group dataset (thesis Section 6.5; also NW-UCLA, NTU).
+
+    python -m experiments.pretrain experiments/configs/pretrain_body.yaml --run-dir runs/pretrain_body
+    python -m experiments.pretrain CONFIG.yaml --set epochs=5 --set data.batch_size=16
+    python -m experiments.pretrain CONFIG.yaml --run-dir runs/pretrain_body --resume   # after Ctrl-C / a crash
+
+The run folder gets config.yaml, metrics.jsonl, best.ckpt, last.ckpt and summary.json
+(jaxshift.train.fit). Exit status 2 for a config/data problem found before training, 3 when the
+loss diverged, 130 when interrupted (resume with --resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from jaxshift.checkpoint import CheckpointError
+from jaxshift.config import ConfigError
+from jaxshift.dataset import DatasetError
+from jaxshift.train import TrainConfig, TrainingDiverged, TrainingError, cli_config, fit
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    cli = argparse.ArgumentParser(description=description)
+    cli.add_argument("config", help="TrainConfig YAML (experiments/configs/*.yaml)")
+    cli.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                     help="override a config value, e.g. --set epochs=5 --set optim.lr=0.05 (repeatable)")
+    cli.add_argument("--run-dir", type=Path, default=None, help="run folder (default: runs/<config name>)")
+    cli.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last.ckpt")
+    return cli
+
+
+def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool) -> int:
+    args = parser(description).parse_args(argv)
+    run_dir = args.run_dir or Path("runs") / Path(args.config).stem
+    try:
+        config: TrainConfig = cli_config(args.config, args.overrides)
+        if require_transfer and config.transfer is None:
+            raise ConfigError(f"{args.config}: fine-tuning needs a 'transfer' section (checkpoint, learnable)")
+        result = fit(config, run_dir, resume=args.resume)
+    except (ConfigError, DatasetError, CheckpointError, TrainingError) as error:
+        if isinstance(error, TrainingDiverged):
+            print(f"error: {error}", file=sys.stderr)
+            return 3
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with: --run-dir {run_dir} --resume", file=sys.stderr)
+        return 130
+    summary = json.loads(result.summary_path.read_text())
+    print(f"best val top1 {result.best_val_top1:.2f}% (epoch {result.best_epoch}), last {result.last_val_top1:.2f}%, "
+          f"{summary['train_samples_per_s']:.1f} train samples/s; {run_dir}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(argv, description="Train a Shift-GCN from scratch on a group dataset.", require_transfer=False)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
