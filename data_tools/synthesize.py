@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data_tools.synthetic.generator import SynthConfig, dataset_info, num_recordings, recordings, splits
+from data_tools.synthetic.generator import Recording, SynthConfig, dataset_info, num_recordings, recordings, splits
 from data_tools.synthetic.sensor import project, render_depth
 from jaxshift.config import ConfigError, load_yaml, merge, parse_override
 from jaxshift.dataset import write_dataset
@@ -57,13 +57,13 @@ def synthesize(config: SynthConfig, out_dir: str | Path = DEFAULT_OUT, *, show_p
                            (int(frames.min()), int(frames.max()), float(frames.mean())), time.perf_counter() - start)
 
 
-def _write_rgbd(path: Path, recordings_: list, config: SynthConfig) -> Path:
+def _write_rgbd(path: Path, rgbd: list[Recording], config: SynthConfig) -> Path:
     """2D keypoints, depth images (uint16 mm) and the true 3D joints of a few recordings, for
     exercising depth lifting (data_tools.lift) end to end. Arrays are concatenated over frames;
     ``offsets`` delimits the recordings as in the dataset schema."""
     camera = config.camera
     keypoints, depth, truth, ids, offsets = [], [], [], [], [0]
-    for index, recording in enumerate(recordings_):
+    for index, recording in enumerate(rgbd):
         rng = np.random.default_rng([config.seed, 77, index])
         keypoints.append(project(recording.sequence.joints[:, 0].astype(np.float64), camera).astype(np.float32))
         depth += [render_depth(frame, camera, rng, wall=recording.wall) for frame in recording.joints_true]

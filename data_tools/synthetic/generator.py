@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Iterator, Literal
 
 import numpy as np
 
@@ -208,7 +208,7 @@ def record(config: SynthConfig, take: Take, times: np.ndarray, joints: np.ndarra
     return Recording(sequence, true, camera, wall)
 
 
-def recordings(config: SynthConfig):
+def recordings(config: SynthConfig) -> Iterator[Recording]:
     """Yield every Recording of the dataset, take by take and view by view."""
     for take in takes(config):
         times, joints, _ = perform(config, take)
