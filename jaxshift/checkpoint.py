@@ -56,6 +56,7 @@ def _skeleton(tree: Mapping[str, Any], where: str, prefix: str, arrays: dict[str
             skeleton[key] = _skeleton(value, where, path, arrays)
         elif isinstance(value, (jax.Array, np.ndarray, np.generic, int, float, bool)):
             arrays[f"{where}/{path}"] = np.asarray(value)
+            skeleton[key] = None
         else:
             raise TypeError(
                 f"{where}: '{path}' is a {type(value).__name__}; checkpoint trees hold nested dicts of arrays only"

@@ -189,31 +189,39 @@ def parameter_count(config: ModelConfig) -> int:
 # init
 # ---------------------------------------------------------------------------------------------
 
+def _seed_words(key: jax.Array) -> list[int]:
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    return [int(word) for word in np.asarray(key).reshape(-1)]
+
+
 def init(key: jax.Array, config: ModelConfig) -> tuple[Params, State]:
     """The original initialisation (weight 1 for the BNs whose init depended on the torch version).
 
-    Every parameter draws from its own ``fold_in(key, entry index)``, so adding an entry later does
-    not change the others.
+    Entry i of the state_dict draws from a numpy generator seeded with ``(key words..., i)``:
+    deterministic for a given key, independent per parameter, and free of the per-shape XLA
+    compiles that ~170 eager ``jax.random`` calls would cost (seconds on a small CPU).
     """
+    words = _seed_words(key)
     params: dict[str, jax.Array] = {}
     state: dict[str, jax.Array] = {}
     for index, entry in enumerate(state_dict_entries(config)):
-        entry_key = jax.random.fold_in(key, index)
         if entry.kind == "buffer":
             continue
+        rng = np.random.default_rng(words + [index])
         if entry.init == "ones":
-            value = jnp.ones(entry.shape, jnp.float32)
+            value = np.ones(entry.shape, np.float32)
         elif entry.init == "zeros":
-            value = jnp.zeros(entry.shape, jnp.float32)
+            value = np.zeros(entry.shape, np.float32)
         elif entry.init == "count":
-            value = jnp.zeros(entry.shape, jnp.int32)
+            value = np.zeros(entry.shape, np.int32)
         elif entry.init == "normal":
-            value = entry.scale * jax.random.normal(entry_key, entry.shape, jnp.float32)
+            value = (entry.scale * rng.standard_normal(entry.shape)).astype(np.float32)
         elif entry.init == "uniform":
-            value = jax.random.uniform(entry_key, entry.shape, jnp.float32, -entry.scale, entry.scale)
+            value = rng.uniform(-entry.scale, entry.scale, entry.shape).astype(np.float32)
         else:
             raise AssertionError(f"no init rule '{entry.init}' for {entry.name}")
-        (params if entry.kind == "param" else state)[entry.name] = value
+        (params if entry.kind == "param" else state)[entry.name] = jnp.asarray(value)
     return unflatten(params), unflatten(state)
 
 

@@ -65,9 +65,11 @@ def _value_and_grad(config: model.ModelConfig):
 @lru_cache(maxsize=None)
 def eval_run(name: str) -> dict[str, np.ndarray]:
     config, params, state, x, _, _ = _inputs(name, 32)
-    captured, _ = jax.jit(model.activations, static_argnums=0, static_argnames="train")(
+    captured, returned_state = jax.jit(model.activations, static_argnums=0, static_argnames="train")(
         config, params, state, x, train=False
     )
+    flat_in, flat_out = flatten(state), flatten(returned_state)
+    assert all(np.array_equal(flat_in[k], flat_out[k]) for k in flat_in), "eval mode changed the BN state"
     return {key: np.asarray(value) for key, value in captured.items()}
 
 
