@@ -51,8 +51,9 @@ def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool)
         print(f"\ninterrupted; continue with: --run-dir {run_dir} --resume", file=sys.stderr)
         return 130
     summary = json.loads(result.summary_path.read_text())
-    print(f"best val top1 {result.best_val_top1:.2f}% (epoch {result.best_epoch}), last {result.last_val_top1:.2f}%, "
-          f"{summary['train_samples_per_s']:.1f} train samples/s; {run_dir}")
+    rate = summary.get("train_samples_per_s")
+    print(f"best val top1 {result.best_val_top1:.2f}% (epoch {result.best_epoch}), last {result.last_val_top1:.2f}%"
+          + (f", {rate:.1f} train samples/s" if rate is not None else "") + f"; {run_dir}")
     return 0
 
 

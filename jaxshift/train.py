@@ -435,11 +435,15 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
     """
     run_dir = Path(run_dir)
     prepared = _prepare(config, run_dir, resume)
+    # With several hosts every process trains (its share of each batch); only process 0 writes files.
+    writer = jax.process_index() == 0
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    if writer:
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
     metrics_path, summary_path = run_dir / "metrics.jsonl", run_dir / "summary.json"
     last_path, best_path = run_dir / "last.ckpt", run_dir / "best.ckpt"
-    _trim_metrics(metrics_path, prepared.start_epoch)
+    if writer:
+        _trim_metrics(metrics_path, prepared.start_epoch)
 
     parallel = prepared.parallel
     trainable = trainable_names(prepared.params, prepared.learnable_blocks)
@@ -466,8 +470,9 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
     def diverged(value: float, at_step: int, epoch: int, batch: int) -> TrainingDiverged:
         kept = (f"the last good checkpoint is {last_path} (epoch {epochs_done})"
                 if last_path.exists() else "no checkpoint had been written yet")
-        _write_json(summary_path, {"status": "diverged", "step": at_step, "epoch": epoch + 1, "loss": value,
-                                   "last_checkpoint": str(last_path) if last_path.exists() else None})
+        if writer:
+            _write_json(summary_path, {"status": "diverged", "step": at_step, "epoch": epoch + 1, "loss": value,
+                                       "last_checkpoint": str(last_path) if last_path.exists() else None})
         return TrainingDiverged(
             f"loss is {value} at step {at_step} (epoch {epoch + 1}, batch {batch + 1} of {steps_per_epoch}); "
             f"training stopped; {kept}"
@@ -475,7 +480,8 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
 
     epochs_done = prepared.start_epoch
     for epoch in range(prepared.start_epoch, config.epochs):
-        lr = jnp.float32(learning_rate(config.optim, epoch))
+        lr_value = learning_rate(config.optim, epoch)
+        lr = jnp.float32(lr_value)
         epoch_key = jax.random.fold_in(base_key, epoch)
         order = train_batch_indices(len(prepared.train), data.batch_size, seed=config.seed, epoch=epoch,
                                     drop_last=data.drop_last)
@@ -512,24 +518,26 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
         if is_best:
             prepared.best_val_top1, prepared.best_epoch = last_val["top1"], epoch + 1
         record = {
-            "epoch": epoch + 1, "step": step, "lr": float(lr),
+            "epoch": epoch + 1, "step": step, "lr": lr_value,
             "train_loss": loss_sum / seen, "train_top1": 100.0 * correct_sum / seen,
             **{f"val_{name}": value for name, value in last_val.items()},
             "best_val_top1": prepared.best_val_top1, "is_best": is_best,
             "train_samples_per_s": rate, "epoch_s": time.perf_counter() - bar.start,
         }
-        with metrics_path.open("a") as handle:
-            handle.write(json.dumps(record) + "\n")
+        if writer:
+            with metrics_path.open("a") as handle:
+                handle.write(json.dumps(record) + "\n")
         if config.progress:
             print(f"epoch {epoch + 1}: train loss {record['train_loss']:.4f} top1 {record['train_top1']:.2f}% | "
                   f"val loss {last_val['loss']:.4f} top1 {last_val['top1']:.2f}% | "
                   f"{rate:.1f} samples/s", flush=True)
         host_params, host_state = to_host(params), to_host(state)
-        if is_best:
+        if writer and is_best:
             checkpoint.save(best_path, params=host_params, state=host_state,
                             meta=_meta(prepared, epoch=epoch + 1, step=step, val=last_val))
-        checkpoint.save(last_path, params=host_params, state=host_state, opt_state=to_host(opt_state),
-                        meta=_meta(prepared, epoch=epoch + 1, step=step, val=last_val))
+        if writer:
+            checkpoint.save(last_path, params=host_params, state=host_state, opt_state=to_host(opt_state),
+                            meta=_meta(prepared, epoch=epoch + 1, step=step, val=last_val))
         epochs_done = epoch + 1
 
     if not last_val:  # resumed a run that had already reached config.epochs
@@ -556,7 +564,8 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
         "best_checkpoint": str(best_path),
         "last_checkpoint": str(last_path),
     }
-    _write_json(summary_path, summary)
+    if writer:
+        _write_json(summary_path, summary)
     return RunResult(
         best_checkpoint=best_path,
         last_checkpoint=last_path,

@@ -19,6 +19,8 @@ from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
 from jaxshift.train import TrainConfig, TrainingDiverged, TrainingError, fit, load_train_config
 from jaxshift.tree import flatten
 
+pytestmark = pytest.mark.heavy  # compiles the network and trains (tiny shapes, one compilation shared)
+
 LEARNABLE = ["l10", "fc"]
 
 
