@@ -164,7 +164,11 @@ def cross_entropy(logits: jax.Array, labels: jax.Array) -> jax.Array:
     return -jnp.take_along_axis(log_probs, labels[:, None].astype(jnp.int32), axis=-1)[:, 0]
 
 
-def _restore_blocks(new_state: dict, old_state: dict, blocks: tuple[str, ...]) -> dict:
+def keep_state_blocks(new_state: dict, old_state: dict, blocks: tuple[str, ...]) -> dict:
+    """``new_state`` with the top-level ``blocks`` taken from ``old_state`` (frozen_bn: freeze). Done
+    outside the jitted step, so freezing statistics or not shares one compilation."""
+    if not blocks:
+        return new_state
     return {name: (old_state[name] if name in blocks else value) for name, value in new_state.items()}
 
 
@@ -173,14 +177,14 @@ def make_train_step(
     model_config: model.ModelConfig,
     sgd: SGD,
     augment_config: AugmentConfig = AugmentConfig(),
-    frozen_state_blocks: tuple[str, ...] = (),
     donate: bool = True,
 ):
     """The jitted step ``(params, state, opt_state, x, labels, lr, key) -> (params, state, opt_state, metrics)``.
 
     Forward in train mode, mean cross-entropy, gradients of the trainable parameters only (frozen
-    ones are constants, so XLA never computes their gradients), SGD update, new BN state (with
-    ``frozen_state_blocks`` kept as they were). metrics: ``loss`` () and ``correct`` () top-1 count.
+    ones are constants, so XLA never computes their gradients), SGD update, new BN state.
+    metrics: ``loss`` () and ``correct`` () top-1 count. params and opt_state are donated; the BN
+    state is not, so a caller may keep some blocks' old statistics (:func:`keep_state_blocks`).
     Cached on its (hashable) arguments so every run with the same shapes reuses one compilation.
     """
     trainable = frozenset(sgd.names)
@@ -198,13 +202,12 @@ def make_train_step(
             return jnp.mean(cross_entropy(logits, labels)), (logits, new_state)
 
         (loss, (logits, new_state)), grads = jax.value_and_grad(loss_fn, has_aux=True)(learnable)
-        new_state = _restore_blocks(new_state, state, frozen_state_blocks)
         new_params, new_opt_state = sgd.update(params, grads, opt_state, lr)
         new_params = {block: new_params[block] for block in params}
         correct = jnp.sum(jnp.argmax(logits, axis=-1) == labels)
         return new_params, new_state, new_opt_state, {"loss": loss, "correct": correct}
 
-    return jax.jit(step, donate_argnums=(0, 1, 2) if donate else ())
+    return jax.jit(step, donate_argnums=(0, 2) if donate else ())
 
 
 @functools.lru_cache(maxsize=None)
@@ -453,7 +456,7 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
     frozen_state = ()
     if config.transfer is not None and config.transfer.frozen_bn == "freeze":
         frozen_state = tuple(sorted(block for block in prepared.state if block not in prepared.learnable_blocks))
-    train_step = make_train_step(prepared.model_config, sgd, config.augment, frozen_state)
+    train_step = make_train_step(prepared.model_config, sgd, config.augment)
     params = parallel.replicate(prepared.params)
     state = parallel.replicate(prepared.state)
     opt_state = parallel.replicate(prepared.opt_state)
@@ -494,7 +497,8 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
                               place=parallel.place_batch, pad=False)
             for batch_index, batch in enumerate(batches):
                 key = jax.random.fold_in(epoch_key, batch_index)
-                params, state, opt_state, metrics = train_step(params, state, opt_state, batch.x, batch.labels, lr, key)
+                params, new_state, opt_state, metrics = train_step(params, state, opt_state, batch.x, batch.labels, lr, key)
+                state = keep_state_blocks(new_state, state, frozen_state)
                 # Read the previous step's loss only now, so the host never stalls the device pipeline.
                 if pending is not None:
                     loss_sum, correct_sum, seen = _account(pending, loss_sum, correct_sum, seen, step_losses, bar)

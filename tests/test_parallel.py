@@ -34,7 +34,7 @@ SCRIPT = textwrap.dedent(
     config = model.ModelConfig(num_classes=3, num_joints=12)
     params0, state0 = model.init(jax.random.key(0), config)
     sgd = make_sgd(OptimConfig(lr=0.1), params0, trainable_names(params0, ["l10", "fc"]))
-    step = make_train_step(config, sgd, frozen_state_blocks=tuple(b for b in state0 if b != "l10"), donate=False)
+    step = make_train_step(config, sgd, donate=False)
     rng = np.random.default_rng(0)
     batches = [(rng.normal(size=(4, 1, 8, 12, 3)).astype(np.float32), rng.integers(0, 3, 4).astype(np.int32))
                for _ in range(4)]
