@@ -103,8 +103,8 @@ def test_eval_logits_and_activations(name: str) -> None:
         _assert_close(got[key], io[f"eval_{fixture_key}"], 1e-4, f"eval_{fixture_key}")
 
 
-# The V25 float32 train run is a third V25 compile; float64 covers the same code at V25 (below),
-# so the float32 train/gradient checks of V25 are marked heavy.
+# V25 train-mode runs (float32 and float64) are marked heavy: each is another ~15-25 s compile, and
+# V15 exercises the same train/gradient code (V25's M=2 paths are also covered by its eval test).
 TRAIN32_FIXTURES = ("V15_M1_K50_T32", pytest.param("V25_M2_K60_T64", marks=pytest.mark.heavy))
 
 
@@ -200,6 +200,7 @@ def test_float64_gradients_v15() -> None:
     _check_float64_gradients("V15_M1_K50_T32")
 
 
+@pytest.mark.heavy
 def test_float64_gradients_v25() -> None:
     _check_float64_gradients("V25_M2_K60_T64")
 
@@ -222,12 +223,13 @@ def test_two_reference_sgd_steps_v15() -> None:
     config, params, state, x, labels, _ = _inputs(name, 64)
     with jax.enable_x64(True):
         sgd = optim.make_sgd(optim.OptimConfig(lr=0.1, momentum=0.9, nesterov=True), params)
-        opt_state = sgd.init(params)
-        update = jax.jit(sgd.update)
+        # numpy leaves keep optim's update eager in numpy: no per-shape XLA compiles for two steps.
+        opt_state = jax.tree.map(np.asarray, sgd.init(params))
         losses = []
         for _ in range(2):
             (loss, (_, state)), grads = _value_and_grad(config)(params, state, x, labels)
-            params, opt_state = update(params, grads, opt_state, 0.1)
+            grads = jax.tree.map(np.asarray, grads)
+            params, opt_state = sgd.update(params, grads, opt_state, 0.1)
             losses.append(float(loss))
         after = model.to_original_state_dict(config, params, state)
         after64 = {**{k: np.asarray(v) for k, v in flatten(params).items()},
