@@ -297,7 +297,10 @@ def report_markdown(report: dict[str, Any]) -> list[str]:
         f"Made by `{report['command']}` with preset file `{report['preset_file']}`"
         + (f" ({report['description']})" if report["description"] else "") + ".",
         f"Machine: {report['machine']['platform']}, {report['machine']['cpus']} CPUs, jax {report['machine']['jax']}. "
-        f"Total wall time {seconds['total']:.0f} s.",
+        f"Total wall time {seconds['total']:.0f} s."
+        + (f" XLA compilation cache: `{report['config']['compilation_cache']}` (compiling the train steps is most of"
+           " a small preset's time; a second run reuses the compiled programs)."
+           if report.get("config", {}).get("compilation_cache") else ""),
         "",
         "Our data is the built-in synthetic world (data_tools.synthetic), not NTU RGB+D or the IAS-Lab "
         "recordings: the numbers show that the pipeline runs and behaves like the thesis's, not that they "
