@@ -171,7 +171,9 @@ def test_score_checkpoint_matches_direct_apply_and_keeps_ids(tmp_path) -> None:
     assert scores.sample_ids.tolist() == [f"s6_r{i}" for i in range(5)]
     np.testing.assert_array_equal(scores.labels, [0, 1, 2, 3, 0])
     x = np.stack([s.joints for s in sequences[5:]]).transpose(0, 2, 1, 3, 4)  # (N, T, M, V, C) -> (N, M, T, V, C)
-    logits, _ = model.apply(config, params, state, x, train=False)
+    # Jitted because op-by-op (eager) Shift-GCN is slower than compiling it.
+    apply = jax.jit(model.apply, static_argnums=0, static_argnames="train")
+    logits, _ = apply(config, params, state, x, train=False)
     np.testing.assert_allclose(scores.scores, np.asarray(jax.nn.softmax(logits, axis=-1)), rtol=1e-5, atol=1e-6)
     assert len(score_checkpoint(path, dataset, batch_size=3)) == 10  # no split: every sample
 
