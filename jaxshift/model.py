@@ -288,12 +288,12 @@ def _block(
     state: State,
     x: jax.Array,
     train: bool,
-    activations: dict[str, jax.Array] | None,
+    captured: dict[str, jax.Array] | None,
 ) -> tuple[jax.Array, State]:
     new_state: State = {}
     g, new_state["gcn1"] = _gcn(config, spec, params["gcn1"], state["gcn1"], x, train)
-    if activations is not None:
-        activations[f"{spec.name}.gcn1"] = _to_original_layout(g)
+    if captured is not None:
+        captured[f"{spec.name}.gcn1"] = _to_original_layout(g)
     y, new_state["tcn1"] = _tcn(config, spec, params["tcn1"], state["tcn1"], g, train)
     if spec.residual == "identity":
         y = y + x
@@ -332,7 +332,7 @@ def _network(
     state: State,
     x: jax.Array,
     train: bool,
-    activations: dict[str, jax.Array] | None = None,
+    captured: dict[str, jax.Array] | None = None,
 ) -> tuple[jax.Array, State]:
     check_input(config, x)
     N, M, T, V, C = x.shape
@@ -343,16 +343,16 @@ def _network(
         h, params["data_bn"], state["data_bn"], nn.person_joint_channel_layout(M, V), train=train
     )
     h = h.reshape(C, V, N * M, T)
-    if activations is not None:
-        activations["l1_in"] = _to_original_layout(h)
+    if captured is not None:
+        captured["l1_in"] = _to_original_layout(h)
     for spec in block_specs(config.in_channels):
-        h, new_state[spec.name] = _block(config, spec, params[spec.name], state[spec.name], h, train, activations)
-        if activations is not None:
-            activations[spec.name] = _to_original_layout(h)
+        h, new_state[spec.name] = _block(config, spec, params[spec.name], state[spec.name], h, train, captured)
+        if captured is not None:
+            captured[spec.name] = _to_original_layout(h)
     # Mean over frames and joints per sequence, then over persons (absent persons count, as in the original).
     pooled = h.mean(axis=(1, 3)).reshape(FEATURE_CHANNELS, N, M).mean(axis=2).T
-    if activations is not None:
-        activations["pooled"] = pooled
+    if captured is not None:
+        captured["pooled"] = pooled
     logits = pooled @ params["fc"]["weight"].T + params["fc"]["bias"]
     return logits, (new_state if train else state)
 
