@@ -208,3 +208,17 @@ def test_cli_reports_and_rejects_bad_config(tmp_path: Path, capsys: pytest.Captu
     assert synth_cli.main([str(good), "--out", str(tmp_path), "--seed", "4", "--set", "repetitions=2"]) == 0
     printed = capsys.readouterr().out
     assert "hrc_wholebody.h5: 2 sequences, 1 classes" in printed and "seed 4" in printed
+
+
+def test_within_subset_accuracy_ignores_other_classes() -> None:
+    from data_tools.synthetic.learnability import per_class_accuracy, within_accuracy
+    from jaxshift.evaluate import Scores
+
+    names = ("WALK", "REST", "STOP")
+    # Sample 0 (WALK) is top-1 STOP but WALK beats REST; sample 1 (REST) loses to WALK; sample 2 is STOP.
+    scores = Scores(np.array(["a", "b", "c"]), np.array([0, 1, 2]),
+                    np.array([[0.3, 0.1, 0.6], [0.5, 0.4, 0.1], [0.1, 0.1, 0.8]]), names)
+    assert within_accuracy(scores, ("WALK", "REST")) == (0.5, 2)
+    assert per_class_accuracy(scores) == {"WALK": 0.0, "REST": 0.0, "STOP": 1.0}
+    with pytest.raises(ValueError, match="POINT"):
+        within_accuracy(scores, ("POINT",))
