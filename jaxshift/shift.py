@@ -200,12 +200,116 @@ def _sum_per_channel(values: jax.Array) -> jax.Array:
     return values.reshape(values.shape[0], -1).sum(axis=1)
 
 
-def _forward(x, xpos, ypos, stride):
+def _forward_windows(x, xpos, ypos, stride):
+    """The windowed-read formulation of the whole shift (frames, then joints); the plain-autodiff reference."""
     # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
     y_effective = ypos + 0.5 if stride != 1 else ypos
-    frames, frame_res = _shift_axis(x, y_effective, axis=3, stride=stride)
-    out, joint_res = _shift_axis(frames, xpos, axis=1, stride=1)
-    return out, (frame_res, joint_res, x.shape)
+    frames, _ = _shift_axis(x, y_effective, axis=3, stride=stride)
+    out, _ = _shift_axis(frames, xpos, axis=1, stride=1)
+    return out
+
+
+# --- frame axis: one batched matmul per shift with a per-channel interpolation matrix ----------------
+#
+# out[c, v, b, t] = sum_s x[c, v, b, s] * A[c, s, t] with A[c] holding (1 - w) at s = t*stride + floor(pos)
+# and w at s + 1: exact for any position (rows outside [0, T) simply do not exist, which is the zero
+# padding), and on CPU a (V*B, T) @ (T, T_out) matmul per channel beats the per-channel dynamic-slice
+# gather by far at Shift-GCN's T <= 64 (docs/performance.md).
+
+def _frame_matrices(position: jax.Array, length_in: int, stride: int, dtype) -> tuple[jax.Array, jax.Array]:
+    """(A, D), both ``(C, T_in, T_out)``: the interpolation matrix and d A / d position (the tap difference)."""
+    length_out = length_in // stride
+    start, fraction = _split_position(position, length_in, _window_length(length_out, stride))
+    source = jnp.arange(length_in, dtype=jnp.int32)[None, :, None]
+    low_row = jnp.arange(length_out, dtype=jnp.int32)[None, None, :] * stride + start[:, None, None]
+    weight = fraction.astype(dtype)[:, None, None]
+    is_low = source == low_row
+    is_high = source == low_row + 1
+    zero = jnp.zeros((), dtype)
+    matrix = jnp.where(is_low, 1 - weight, jnp.where(is_high, weight, zero))
+    difference = is_high.astype(dtype) - is_low.astype(dtype)
+    return matrix, difference
+
+
+def _batched_matmul(a: jax.Array, b: jax.Array, contract: tuple[int, int]) -> jax.Array:
+    """Per-channel (axis 0 of both) product contracting ``a``'s axis contract[0] with ``b``'s contract[1]."""
+    return lax.dot_general(a, b, (((contract[0],), (contract[1],)), ((0,), (0,))))
+
+
+def _frame_shift(x: jax.Array, matrix: jax.Array) -> jax.Array:
+    """x: (C, V, B, T_in), matrix (C, T_in, T_out) -> (C, V, B, T_out)."""
+    C, V, B, T = x.shape
+    return _batched_matmul(x.reshape(C, V * B, T), matrix, (2, 1)).reshape(C, V, B, matrix.shape[2])
+
+
+def _frame_shift_backward(grad: jax.Array, x: jax.Array, matrix: jax.Array, difference: jax.Array):
+    """(grad_x, raw position gradient per channel) for :func:`_frame_shift`; two matmuls, no scatter."""
+    C, V, B, T = x.shape
+    grad_rows = grad.reshape(C, V * B, grad.shape[3])
+    grad_x = _batched_matmul(grad_rows, matrix, (2, 2)).reshape(x.shape)
+    # sum_{vb,t} grad * (x @ D) = sum_{s,t} D * (x^T grad): the (T_in, T_out) product is the cheaper one.
+    correlation = _batched_matmul(x.reshape(C, V * B, T), grad_rows, (1, 1))
+    raw = jnp.sum(correlation * difference, axis=(1, 2))
+    return grad_x, raw
+
+
+# --- joint axis: static neighbours when every |xpos| < 1, windowed reads otherwise ------------------
+#
+# Trained with the reference rule xpos stays ~1e-8 (it gets no gradient), so floor(xpos) is -1 or 0
+# in every channel and the joint pass is a select between three static slices. Any other xpos takes
+# the general windowed path: the choice is a lax.cond on the actual values, so both are exact.
+
+def _small_joint_positions(xpos: jax.Array) -> jax.Array:
+    return jnp.all((xpos >= -1.0) & (xpos < 1.0))
+
+
+def _joint_shift_small(frames: jax.Array, xpos: jax.Array) -> jax.Array:
+    """The joint pass for floor(xpos) in {-1, 0}: the same taps and weights the windowed read gives."""
+    joints = frames.shape[1]
+    low_index = jnp.floor(xpos)
+    weight = _broadcast_channel((xpos - low_index).astype(frames.dtype), frames.ndim)
+    padded = jnp.pad(frames, ((0, 0), (1, 1), (0, 0), (0, 0)))
+    previous, following = padded[:, :joints], padded[:, 2:]
+    at_zero = _broadcast_channel(low_index == 0, frames.ndim)
+    low = jnp.where(at_zero, frames, previous)
+    high = jnp.where(at_zero, following, frames)
+    return low * (1 - weight) + high * weight
+
+
+def _joint_shift_general(frames: jax.Array, xpos: jax.Array) -> jax.Array:
+    return _shift_axis(frames, xpos, axis=1, stride=1)[0]
+
+
+def _joint_shift(frames: jax.Array, xpos: jax.Array) -> jax.Array:
+    return lax.cond(_small_joint_positions(xpos), _joint_shift_small, _joint_shift_general, frames, xpos)
+
+
+def _joint_shift_general_backward(frames, xpos, grad):
+    _, residuals = _shift_axis(frames, xpos, axis=1, stride=1)
+    grad_frames, terms = _shift_axis_backward(grad, residuals, axis=1, stride=1, length_in=frames.shape[1])
+    return grad_frames, _sum_per_channel(terms)
+
+
+def _joint_shift_small_backward(frames, xpos, grad):
+    _, pullback = jax.vjp(_joint_shift_small, frames, xpos)
+    return pullback(grad)
+
+
+def _joint_shift_backward(frames: jax.Array, xpos: jax.Array, grad: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(grad_frames, true xpos gradient) of the joint pass; pads, slices and selects only."""
+    return lax.cond(_small_joint_positions(xpos), _joint_shift_small_backward, _joint_shift_general_backward,
+                    frames, xpos, grad)
+
+
+def _effective_ypos(ypos, stride):
+    # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
+    return ypos + 0.5 if stride != 1 else ypos
+
+
+def _forward(x, xpos, ypos, stride):
+    matrix, difference = _frame_matrices(_effective_ypos(ypos, stride), x.shape[3], stride, x.dtype)
+    frames = _frame_shift(x, matrix)
+    return _joint_shift(frames, xpos), (x, frames, matrix, difference)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(3, 4))
@@ -219,15 +323,15 @@ def _temporal_shift_fwd(x, xpos, ypos, stride, gradient):
 
 
 def _temporal_shift_bwd(stride, gradient, saved, grad):
-    (frame_res, joint_res, x_shape), xpos, ypos = saved
-    grad_frames, joint_terms = _shift_axis_backward(grad, joint_res, axis=1, stride=1, length_in=x_shape[1])
-    grad_x, frame_terms = _shift_axis_backward(grad_frames, frame_res, axis=3, stride=stride, length_in=x_shape[3])
-    raw_y = _sum_per_channel(frame_terms).astype(ypos.dtype)
+    (x, frames, matrix, difference), xpos, ypos = saved
+    grad_frames, raw_x = _joint_shift_backward(frames, xpos, grad)
+    grad_x, raw_y = _frame_shift_backward(grad_frames, x, matrix, difference)
+    raw_y = raw_y.astype(ypos.dtype)
     if gradient == "autodiff":
-        return grad_x, _sum_per_channel(joint_terms).astype(xpos.dtype), raw_y
+        return grad_x, raw_x.astype(xpos.dtype), raw_y
     # Reference rule (the CUDA extension): raw = batch mean of the true gradient; only its sign
     # survives, with a tiny positive step where the channel's gradient is exactly zero.
-    raw_y = raw_y / x_shape[2]
+    raw_y = raw_y / x.shape[2]
     grad_ypos = jnp.where(raw_y == 0, jnp.asarray(REFERENCE_ZERO_STEP, ypos.dtype), REFERENCE_STEP * jnp.sign(raw_y))
     return grad_x, jnp.zeros_like(xpos), grad_ypos.astype(ypos.dtype)
 
@@ -266,6 +370,8 @@ def temporal_shift(
 def temporal_shift_plain(x: jax.Array, xpos: jax.Array, ypos: jax.Array, *, stride: int = 1) -> jax.Array:
     """The same forward without a custom VJP: ``jax.grad`` through it gives the true (autodiff) gradient.
 
-    For tests and as a reference; its backward is the slow scatter-add the custom VJP avoids.
+    It is the windowed-read formulation (per-channel dynamic slices), independent of the matmul one
+    :func:`temporal_shift` uses: tests compare the two. Its backward is the slow scatter-add the
+    custom VJP avoids.
     """
-    return _forward(x, xpos, ypos, stride)[0]
+    return _forward_windows(x, xpos, ypos, stride)
