@@ -434,8 +434,21 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
     """Train ``config`` into ``run_dir`` (or continue its last.ckpt with ``resume``) and return the outcome.
 
     Raises ConfigError / DataError / TrainingError before training when something does not fit, and
-    TrainingDiverged (naming the step) when the loss stops being finite.
+    TrainingDiverged (naming the step) when the loss stops being finite. summary.json says
+    ``running`` while it trains and ``interrupted`` after Ctrl-C (resume from last.ckpt).
     """
+    try:
+        return _fit(config, Path(run_dir), resume)
+    except KeyboardInterrupt:
+        summary_path, last_path = Path(run_dir) / "summary.json", Path(run_dir) / "last.ckpt"
+        if summary_path.exists() and jax.process_index() == 0:
+            done = checkpoint.load(last_path).meta["epoch"] if last_path.exists() else 0
+            _write_json(summary_path, {"status": "interrupted", "epochs": config.epochs, "epochs_done": done,
+                                       "last_checkpoint": str(last_path) if last_path.exists() else None})
+        raise
+
+
+def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
     run_dir = Path(run_dir)
     prepared = _prepare(config, run_dir, resume)
     # With several hosts every process trains (its share of each batch); only process 0 writes files.
@@ -482,6 +495,8 @@ def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResul
         )
 
     epochs_done = prepared.start_epoch
+    if writer:
+        _write_json(summary_path, {"status": "running", "epochs": config.epochs, "epochs_done": epochs_done})
     for epoch in range(prepared.start_epoch, config.epochs):
         lr_value = learning_rate(config.optim, epoch)
         lr = jnp.float32(lr_value)

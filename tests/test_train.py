@@ -162,6 +162,7 @@ def test_resume_after_interruption_matches_uninterrupted(world, reference_run, m
         fit(make_config(world), run_dir)
     monkeypatch.setattr(train, "iterate", real_iterate)
     assert checkpoint.load(run_dir / "last.ckpt").meta["epoch"] == 1
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "interrupted"
     resumed = fit(make_config(world), run_dir, resume=True)
     assert_identical(weights(resumed.last_checkpoint), reference_run["weights"])
     assert [json.loads(line)["epoch"] for line in resumed.metrics_path.read_text().splitlines()] == [1, 2]
