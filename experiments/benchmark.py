@@ -1,16 +1,29 @@
-"""CPU throughput of the Shift-GCN model: forward (eval) and train step (loss + gradient) per sample.
+"""CPU throughput of Shift-GCN: train step, eval, ensemble latency, fraction of the matmul peak.
 
-    python -m experiments.benchmark --quick                # about a minute or two on 2 cores
-    python -m experiments.benchmark --batch-size 16 --repeats 10 --out results/benchmark
+    python -m experiments.benchmark --quick          # about a minute on 2 cores: batch 16, 3 repeats
+    python -m experiments.benchmark                  # eval at batch 1/16/64, train at 16/64, 10 repeats
+    python -m experiments.benchmark --batch-sizes 16 32 --cases hand ntu --out results/benchmark
 
-Measures, for each case (layout size V, persons M, frames T), the jitted eval forward and the
-jitted train step (train-mode forward, mean cross-entropy, gradient of every parameter with the
-reference shift-position rule), at one batch size. Reports compile time (first call) and the median
-over ``--repeats`` timed calls, as milliseconds per batch and per sample, plus samples/s. Writes
+Measured in one process, back to back (docs/performance.md):
+
+* ``train``: the trainer's own jitted step (:func:`jaxshift.train.make_train_step`: train-mode
+  forward, mean cross-entropy, gradients with the reference shift-position rule, the original's
+  nesterov SGD with per-name weight decay, new BN state; params and optimiser state donated).
+* ``eval``: the jitted eval-mode forward (logits).
+* ``ensemble``: one decision of the body (V=15) + left hand (V=12) + right hand (V=12) networks on
+  a 32-frame window at batch 1: three forwards, softmax, weighted sum, argmax, in one jitted call.
+* ``matmul peak``: a 2048^3 float32 ``jnp.dot`` measured before and after the model cases; the
+  achieved GFLOP/s of every case is reported as a fraction of the larger of the two.
+
+FLOPs count the 1x1 convolutions, the gcn linear maps and the classifier, the model's cost as the
+issue states it (:func:`forward_macs`: 91 M multiply-adds per sample at V=12, 114 M at V=15, 297 M
+at V=39, 761 M for NTU); a train step counts 3x the forward; 1 MAC = 2 FLOP. Extra work of this
+implementation (the temporal shift's interpolation matmuls, batch norm) is not counted.
+
+Compile time is the first call (trace + compile + one run); the median and best of ``--repeats``
+timed calls are reported, with the load average around each measurement (the machine is shared).
+Peak memory is the process's ``ru_maxrss`` after each case (a running maximum). Writes
 ``benchmark.json`` and ``benchmark.md`` to ``--out``. It never fails on speed: it reports.
-
-Structure for extensions (issue 7): a case is a :class:`Case`; :func:`measure` returns one
-:class:`Measurement` per (case, mode); :func:`write_report` renders any list of them.
 """
 
 from __future__ import annotations
@@ -19,11 +32,12 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -31,7 +45,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import model
+from jaxshift import model, optim, train
+from jaxshift.augment import AugmentConfig
 
 
 @dataclass(frozen=True)
@@ -54,82 +69,188 @@ DEFAULT_CASES: tuple[Case, ...] = (
     Case("ntu", 25, 2, 64, 60),
 )
 
+# The original PyTorch Shift-GCN on a 2-core CPU (issue 7), layout V=12, T=32, M=1.
+ORIGINAL_V12 = {"train_16": 23.6, "eval_16": 116.0, "eval_1": 39.0}
+TRAIN_FLOP_FACTOR = 3.0
 
-@dataclass(frozen=True)
+
+def forward_macs(case: Case, in_channels: int = 3) -> int:
+    """Multiply-adds per sample of the 1x1 convolutions, gcn linear maps and fc (the issue's model cost)."""
+    joints_frames = case.num_joints * case.num_persons
+    frames = case.frames
+    total = 0
+    for spec in model.block_specs(in_channels):
+        C, D = spec.in_channels, spec.out_channels
+        frames_out = frames // spec.stride
+        total += C * D * joints_frames * frames  # gcn Linear_weight
+        if spec.has_down:
+            total += C * D * joints_frames * frames  # gcn down 1x1 conv
+        total += D * D * joints_frames * frames  # tcn temporal_linear (before the strided shift)
+        if spec.residual == "conv":
+            total += C * D * joints_frames * frames_out
+        frames = frames_out
+    return total + model.FEATURE_CHANNELS * case.num_classes
+
+
+@dataclass
 class Measurement:
     case: str
-    mode: str  # "eval" (forward) or "train" (forward + backward: loss and gradient)
+    mode: str  # "train" (SGD step), "eval" (forward) or "ensemble" (3-network decision)
     num_joints: int
     num_persons: int
     frames: int
     batch_size: int
     compile_s: float
     median_ms_per_batch: float
-    min_ms_per_batch: float
+    best_ms_per_batch: float
     repeats: int
-
-    @property
-    def ms_per_sample(self) -> float:
-        return self.median_ms_per_batch / self.batch_size
+    gflop_per_batch: float
+    peak_rss_mib: float
+    load_before: list[float]
+    load_after: list[float]
+    extra: dict = field(default_factory=dict)
 
     @property
     def samples_per_s(self) -> float:
         return 1000.0 * self.batch_size / self.median_ms_per_batch
 
-
-def cross_entropy(logits: jax.Array, labels: jax.Array) -> jax.Array:
-    log_probs = jax.nn.log_softmax(logits)
-    return -jnp.take_along_axis(log_probs, labels[:, None], axis=1).mean()
-
-
-def build_functions(config: model.ModelConfig) -> dict[str, Callable]:
-    """The jitted functions measured, keyed by mode."""
-
-    def forward(params, state, x):
-        return model.apply(config, params, state, x, train=False)[0]
-
-    def loss(params, state, x, labels):
-        logits, new_state = model.apply(config, params, state, x, train=True)
-        return cross_entropy(logits, labels), new_state
-
-    train_step = jax.value_and_grad(loss, has_aux=True)
-    return {
-        "eval": jax.jit(lambda params, state, x, labels: forward(params, state, x)),
-        "train": jax.jit(train_step),
-    }
+    @property
+    def gflop_per_s(self) -> float:
+        return self.gflop_per_batch / (self.median_ms_per_batch / 1000.0)
 
 
-def _time_call(function: Callable, arguments: tuple) -> float:
+def _load() -> list[float]:
+    return [round(value, 2) for value in os.getloadavg()] if hasattr(os, "getloadavg") else []
+
+
+def _peak_rss_mib() -> float:
+    # ru_maxrss is KiB on Linux (bytes on macOS).
+    scale = 1.0 / 1024 if sys.platform != "darwin" else 1.0 / (1024 * 1024)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
+
+
+def _timed(call: Callable[[], object]) -> float:
     start = time.perf_counter()
-    jax.block_until_ready(function(*arguments))
+    jax.block_until_ready(call())
     return time.perf_counter() - start
 
 
-def measure(case: Case, *, batch_size: int, repeats: int, modes: Sequence[str] = ("eval", "train"),
-            seed: int = 0) -> list[Measurement]:
-    config = model.ModelConfig(num_classes=case.num_classes, num_joints=case.num_joints, num_persons=case.num_persons)
-    params, state = model.init(jax.random.PRNGKey(seed), config)
+def _repeat(call: Callable[[], object], repeats: int) -> tuple[float, list[float]]:
+    compile_s = _timed(call)
+    _timed(call)  # one warm run: allocator and thread pools settle
+    return compile_s, [_timed(call) for _ in range(repeats)]
+
+
+def _inputs(case: Case, batch_size: int, seed: int) -> tuple[jax.Array, jax.Array]:
     rng = np.random.default_rng(seed)
     x = jnp.asarray(rng.normal(size=(batch_size, case.num_persons, case.frames, case.num_joints, 3)), jnp.float32)
-    labels = jnp.asarray(rng.integers(0, case.num_classes, size=batch_size))
-    functions = build_functions(config)
-    results = []
-    for mode in modes:
-        arguments = (params, state, x, labels)
-        compile_s = _time_call(functions[mode], arguments)  # first call: trace + compile + one run
-        _time_call(functions[mode], arguments)  # one warm run: allocator and thread pools settle
-        times = [_time_call(functions[mode], arguments) for _ in range(repeats)]
-        results.append(Measurement(
-            case=case.name, mode=mode, num_joints=case.num_joints, num_persons=case.num_persons,
-            frames=case.frames, batch_size=batch_size, compile_s=compile_s,
-            median_ms_per_batch=1000.0 * statistics.median(times), min_ms_per_batch=1000.0 * min(times),
-            repeats=repeats,
-        ))
-    return results
+    labels = jnp.asarray(rng.integers(0, case.num_classes, size=batch_size), jnp.int32)
+    return x, labels
+
+
+def _trained_like(params: dict, seed: int) -> dict:
+    """ypos spread over +-9 frames, as trained networks have (the temporal shift's cost must not hinge on ypos = 0)."""
+    rng = np.random.default_rng(seed)
+
+    def spread(block: dict) -> dict:
+        return {name: (jnp.asarray(rng.uniform(-9.0, 9.0, value.shape), jnp.float32) if name == "ypos"
+                       else spread(value) if isinstance(value, dict) else value)
+                for name, value in block.items()}
+
+    return spread(params)
+
+
+def _config(case: Case) -> model.ModelConfig:
+    return model.ModelConfig(num_classes=case.num_classes, num_joints=case.num_joints, num_persons=case.num_persons)
+
+
+def _measurement(case: Case, mode: str, batch_size: int, compile_s: float, times: list[float],
+                 gflop: float, load_before: list[float], **extra: object) -> Measurement:
+    return Measurement(
+        case=case.name, mode=mode, num_joints=case.num_joints, num_persons=case.num_persons, frames=case.frames,
+        batch_size=batch_size, compile_s=compile_s, median_ms_per_batch=1000.0 * statistics.median(times),
+        best_ms_per_batch=1000.0 * min(times), repeats=len(times), gflop_per_batch=gflop,
+        peak_rss_mib=_peak_rss_mib(), load_before=load_before, load_after=_load(), extra=dict(extra),
+    )
+
+
+def measure_eval(case: Case, batch_size: int, repeats: int, seed: int = 0) -> Measurement:
+    config = _config(case)
+    params, state = model.init(jax.random.PRNGKey(seed), config)
+    params = _trained_like(params, seed)
+    x, _ = _inputs(case, batch_size, seed)
+    forward = jax.jit(lambda params, state, x: model.apply(config, params, state, x, train=False)[0])
+    load_before = _load()
+    compile_s, times = _repeat(lambda: forward(params, state, x), repeats)
+    return _measurement(case, "eval", batch_size, compile_s, times,
+                        2e-9 * forward_macs(case) * batch_size, load_before)
+
+
+def measure_train(case: Case, batch_size: int, repeats: int, seed: int = 0) -> Measurement:
+    """The trainer's step, threading params/state/optimiser state through (they are donated)."""
+    config = _config(case)
+    params, state = model.init(jax.random.PRNGKey(seed), config)
+    params = _trained_like(params, seed)
+    sgd = optim.make_sgd(optim.OptimConfig(), params)
+    opt_state = sgd.init(params)
+    step = train.make_train_step(config, sgd, AugmentConfig(), True)
+    x, labels = _inputs(case, batch_size, seed)
+    lr = jnp.asarray(0.01, jnp.float32)
+    key = jax.random.PRNGKey(seed)
+    carry = {"params": params, "state": state, "opt_state": opt_state}
+
+    def call():
+        carry["params"], carry["state"], carry["opt_state"], metrics = step(
+            carry["params"], carry["state"], carry["opt_state"], x, labels, lr, key)
+        return metrics
+
+    load_before = _load()
+    compile_s, times = _repeat(call, repeats)
+    return _measurement(case, "train", batch_size, compile_s, times,
+                        2e-9 * TRAIN_FLOP_FACTOR * forward_macs(case) * batch_size, load_before)
+
+
+ENSEMBLE_CASES: tuple[Case, ...] = (
+    Case("body", 15, 1, 32, 18), Case("left_hand", 12, 1, 32, 18), Case("right_hand", 12, 1, 32, 18),
+)
+
+
+def measure_ensemble(repeats: int, seed: int = 0) -> Measurement:
+    """Batch-1 decision of body + left + right: softmax of each network, weighted sum, argmax; one jit."""
+    configs = tuple(_config(case) for case in ENSEMBLE_CASES)
+    networks = []
+    for index, config in enumerate(configs):
+        params, state = model.init(jax.random.PRNGKey(seed + index), config)
+        networks.append((_trained_like(params, seed + index), state))
+    windows = tuple(_inputs(case, 1, seed + index)[0] for index, case in enumerate(ENSEMBLE_CASES))
+    weights = jnp.full((len(configs),), 1.0 / len(configs), jnp.float32)
+
+    @jax.jit
+    def decide(networks, windows, weights):
+        scores = [jax.nn.softmax(model.apply(config, params, state, x, train=False)[0], axis=-1)
+                  for config, (params, state), x in zip(configs, networks, windows)]
+        fused = sum(weight * score for weight, score in zip(weights, scores))
+        return jnp.argmax(fused, axis=-1), fused
+
+    load_before = _load()
+    compile_s, times = _repeat(lambda: decide(networks, windows, weights), repeats)
+    gflop = 2e-9 * sum(forward_macs(case) for case in ENSEMBLE_CASES)
+    ensemble_case = Case("ensemble body+left+right", 15 + 12 + 12, 1, 32, 18)
+    return _measurement(ensemble_case, "ensemble", 1, compile_s, times, gflop, load_before,
+                        p90_ms=1000.0 * float(np.percentile(times, 90)))
+
+
+def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
+    """GFLOP/s of a large float32 matmul in this process (median of ``repeats``)."""
+    a = jnp.asarray(np.random.default_rng(0).normal(size=(size, size)), jnp.float32)
+    b = jnp.asarray(np.random.default_rng(1).normal(size=(size, size)), jnp.float32)
+    product = jax.jit(jnp.dot)
+    _, times = _repeat(lambda: product(a, b), repeats)
+    return 2e-9 * size**3 / statistics.median(times)
 
 
 def environment() -> dict[str, object]:
-    """What the figures depend on: commit, machine, library versions, load while measuring."""
+    """What the figures depend on: commit, machine, library versions, XLA flags."""
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
         dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
@@ -146,50 +267,100 @@ def environment() -> dict[str, object]:
         "cpu_count": os.cpu_count(),
         "machine": platform.machine(),
         "processor": platform.processor(),
-        "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 
 
-def write_report(measurements: Sequence[Measurement], env: dict[str, object], out: Path) -> tuple[Path, Path]:
+def original_ratio(m: Measurement) -> tuple[float | None, str]:
+    """(speed-up over the original, how the original's figure was obtained) for train b16 and eval b1/b16.
+
+    The original was measured at V=12 only; for other layouts its throughput is scaled by the
+    MAC ratio (its cost is dominated by the same 1x1 convolutions), which is an estimate.
+    """
+    key = f"{m.mode}_{m.batch_size}"
+    if key not in ORIGINAL_V12:
+        return None, ""
+    hand = DEFAULT_CASES[0]
+    this = Case(m.case, m.num_joints, m.num_persons, m.frames, hand.num_classes)
+    scale = forward_macs(hand) / forward_macs(this)
+    basis = "measured (V12)" if (m.num_joints, m.num_persons, m.frames) == (12, 1, 32) else "MAC-scaled from V12"
+    return m.samples_per_s / (ORIGINAL_V12[key] * scale), basis
+
+
+def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], env: dict[str, object],
+                 out: Path) -> tuple[Path, Path]:
     out.mkdir(parents=True, exist_ok=True)
-    rows = [{**asdict(m), "ms_per_sample": m.ms_per_sample, "samples_per_s": m.samples_per_s} for m in measurements]
+    peak = max(peaks)
+    rows = []
+    for m in measurements:
+        ratio, basis = original_ratio(m)
+        rows.append({**asdict(m), "samples_per_s": m.samples_per_s, "gflop_per_s": m.gflop_per_s,
+                     "fraction_of_matmul_peak": m.gflop_per_s / peak,
+                     "speedup_over_original": ratio, "original_basis": basis})
     json_path = out / "benchmark.json"
-    json_path.write_text(json.dumps({"environment": env, "results": rows}, indent=2) + "\n")
+    json_path.write_text(json.dumps({"environment": env, "matmul_peak_gflops": list(peaks), "results": rows},
+                                    indent=2) + "\n")
     lines = [
         "# jaxshift CPU benchmark",
         "",
         f"commit `{env['git_commit']}`{' (dirty)' if env['git_dirty'] else ''}, jax {env['jax']} on "
-        f"{env['backend']}, {env['cpu_count']} CPUs, load average at the end {env['load_average_1_5_15']}, "
-        f"{env['time_utc']}.",
+        f"{env['backend']}, {env['cpu_count']} CPUs, {env['time_utc']}. Matmul peak (2048^3 f32, measured "
+        f"before/after): {' / '.join(f'{p:.0f}' for p in peaks)} GFLOP/s.",
         "",
-        "eval = jitted forward; train = jitted train-mode forward + loss + gradient (no optimiser update).",
+        "train = the trainer's jitted SGD step (forward, loss, gradient, update); eval = jitted forward; "
+        "ensemble = body V15 + left V12 + right V12 decision at batch 1, T=32. GFLOP/s counts the model's "
+        "conv/linear MACs (train 3x forward). vs original: the PyTorch figures of issue 7 (V12; other "
+        "layouts MAC-scaled, an estimate). load = 1-min load average before/after.",
         "",
-        "| case | V | M | T | mode | batch | compile s | ms/batch (median) | ms/sample | samples/s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| case | V | M | T | mode | batch | compile s | ms/batch median (best) | samples/s | GFLOP/s | "
+        "of peak | vs original | peak RSS MiB | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for m in measurements:
+    for m, row in zip(measurements, rows):
+        ratio = row["speedup_over_original"]
         lines.append(
             f"| {m.case} | {m.num_joints} | {m.num_persons} | {m.frames} | {m.mode} | {m.batch_size} | "
-            f"{m.compile_s:.1f} | {m.median_ms_per_batch:.1f} | {m.ms_per_sample:.2f} | {m.samples_per_s:.1f} |"
+            f"{m.compile_s:.1f} | {m.median_ms_per_batch:.2f} ({m.best_ms_per_batch:.2f}) | {m.samples_per_s:.1f} | "
+            f"{m.gflop_per_s:.1f} | {100 * row['fraction_of_matmul_peak']:.0f} % | "
+            f"{f'{ratio:.1f}x' if ratio is not None else ''} | {m.peak_rss_mib:.0f} | "
+            f"{m.load_before[0] if m.load_before else ''}/{m.load_after[0] if m.load_after else ''} |"
         )
     md_path = out / "benchmark.md"
     md_path.write_text("\n".join(lines) + "\n")
     return json_path, md_path
 
 
+def _print(m: Measurement, peak: float) -> None:
+    ratio, _ = original_ratio(m)
+    print(f"{m.case:>10} V={m.num_joints:<3} M={m.num_persons} T={m.frames:<3} {m.mode:>8} b{m.batch_size:<3}: "
+          f"{m.median_ms_per_batch:8.2f} ms/batch {m.samples_per_s:8.1f} samples/s {m.gflop_per_s:6.1f} GFLOP/s "
+          f"({100 * m.gflop_per_s / peak:.0f} % of peak){f', {ratio:.1f}x original' if ratio else ''} "
+          f"[compile {m.compile_s:.1f} s, load {m.load_before[:1]}->{m.load_after[:1]}]", flush=True)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.benchmark", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="3 timed repeats per measurement (default 10)")
-    parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--repeats", type=int, default=None, help="timed calls per measurement (median reported)")
+    parser.add_argument("--quick", action="store_true",
+                        help="batch 16 only, 3 timed repeats (about a minute on 2 cores)")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=None,
+                        help="batch sizes for eval and train (default: eval 1 16 64, train 16 64; --quick: 16)")
+    parser.add_argument("--repeats", type=int, default=None, help="timed calls per measurement (default 10, --quick 3)")
+    parser.add_argument("--modes", nargs="+", default=["train", "eval", "ensemble"],
+                        choices=["train", "eval", "ensemble"])
     parser.add_argument("--cases", nargs="*", default=None,
                         help=f"subset of cases by name (default all: {', '.join(c.name for c in DEFAULT_CASES)})")
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
     args = parser.parse_args(argv)
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 10)
-    if repeats < 1 or args.batch_size < 1:
-        parser.error("--repeats and --batch-size must be >= 1")
+    if repeats < 1 or (args.batch_sizes and min(args.batch_sizes) < 1):
+        parser.error("--repeats and --batch-sizes must be >= 1")
+    if args.batch_sizes:
+        eval_batches = train_batches = list(args.batch_sizes)
+    elif args.quick:
+        eval_batches = train_batches = [16]
+    else:
+        eval_batches, train_batches = [1, 16, 64], [16, 64]
     known = {case.name: case for case in DEFAULT_CASES}
     if args.cases:
         unknown = [name for name in args.cases if name not in known]
@@ -198,14 +369,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         cases = [known[name] for name in args.cases]
     else:
         cases = list(DEFAULT_CASES)
+
+    peaks = [matmul_peak_gflops()]
+    print(f"matmul peak {peaks[0]:.1f} GFLOP/s (2048^3 float32), load {_load()}", flush=True)
     measurements: list[Measurement] = []
     for case in cases:
-        for m in measure(case, batch_size=args.batch_size, repeats=repeats):
-            measurements.append(m)
-            print(f"{m.case:>10} V={m.num_joints:<3} M={m.num_persons} T={m.frames:<3} {m.mode:>5}: "
-                  f"{m.ms_per_sample:8.2f} ms/sample  {m.samples_per_s:8.1f} samples/s  "
-                  f"(batch {m.batch_size}, median of {m.repeats}, compile {m.compile_s:.1f} s)", flush=True)
-    json_path, md_path = write_report(measurements, environment(), args.out)
+        if "train" in args.modes:
+            for batch_size in train_batches:
+                measurements.append(measure_train(case, batch_size, repeats))
+                _print(measurements[-1], peaks[0])
+        if "eval" in args.modes:
+            for batch_size in eval_batches:
+                measurements.append(measure_eval(case, batch_size, repeats))
+                _print(measurements[-1], peaks[0])
+    if "ensemble" in args.modes:
+        measurements.append(measure_ensemble(max(repeats * 10, 20)))
+        _print(measurements[-1], peaks[0])
+    peaks.append(matmul_peak_gflops())
+    print(f"matmul peak {peaks[1]:.1f} GFLOP/s at the end, load {_load()}", flush=True)
+    json_path, md_path = write_report(measurements, peaks, environment(), args.out)
     print(f"wrote {json_path} and {md_path}")
     return 0
 

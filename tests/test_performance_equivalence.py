@@ -1,0 +1,67 @@
+"""The fast formulations of the performance work equal the reference ones (issue 7).
+
+* The temporal shift's interpolation-matrix frame pass and its static-neighbour joint pass (taken
+  when every |xpos| < 1) against the windowed-read formulation ``temporal_shift_plain``, forward and
+  every gradient, for positions inside and outside the fast path's range.
+* The benchmark's FLOP count reproduces the model cost quoted in issue 7.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments.benchmark import DEFAULT_CASES, forward_macs
+from jaxshift import shift
+
+
+@lru_cache(maxsize=None)
+def _vjps(stride: int):
+    def run(function, x, xpos, ypos, cotangent):
+        out, pullback = jax.vjp(function, x, xpos, ypos)
+        return (out,) + pullback(cotangent)
+
+    fast = jax.jit(lambda *a: run(lambda x, p, q: shift.temporal_shift(x, p, q, stride=stride, gradient="autodiff"), *a))
+    plain = jax.jit(lambda *a: run(lambda x, p, q: shift.temporal_shift_plain(x, p, q, stride=stride), *a))
+    return fast, plain
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("xpos_scale", [1e-8, 0.9, 3.0])  # trained-like, fast path's edge, general path
+def test_fast_temporal_shift_equals_the_windowed_formulation(stride: int, xpos_scale: float) -> None:
+    rng = np.random.default_rng(stride)
+    channels, joints, batch, frames = 8, 5, 3, 12
+    x = jnp.asarray(rng.normal(size=(channels, joints, batch, frames)), jnp.float32)
+    # Integer, fractional, negative and wholly out-of-range frame positions; xpos on both sides of 0.
+    ypos = jnp.asarray([0.0, 0.3, -1.7, 2.0, -9.25, 8.5, 30.0, -30.0], jnp.float32)
+    xpos = jnp.asarray(xpos_scale * rng.uniform(-1.0, 1.0, channels), jnp.float32)
+    cotangent = jnp.asarray(rng.normal(size=(channels, joints, batch, frames // stride)), jnp.float32)
+    fast, plain = _vjps(stride)
+    got = fast(x, xpos, ypos, cotangent)
+    want = plain(x, xpos, ypos, cotangent)
+    for value, reference, what in zip(got, want, ("out", "grad_x", "grad_xpos", "grad_ypos")):
+        np.testing.assert_allclose(np.asarray(value), np.asarray(reference), rtol=1e-5, atol=1e-5, err_msg=what)
+
+
+def test_fast_path_edge_positions_are_exact() -> None:
+    """xpos exactly -1 (floor -1, weight 0) and just below 1 stay on the fast path with the windowed result."""
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.normal(size=(4, 6, 2, 8)), jnp.float32)
+    xpos = jnp.asarray([-1.0, np.nextafter(np.float32(1.0), np.float32(0.0)), 0.0, -1e-8], jnp.float32)
+    ypos = jnp.asarray([0.5, -0.5, 3.0, -2.0], jnp.float32)
+    fast = shift.temporal_shift(x, xpos, ypos, stride=1)
+    plain = shift.temporal_shift_plain(x, xpos, ypos, stride=1)
+    np.testing.assert_allclose(np.asarray(fast), np.asarray(plain), rtol=1e-6, atol=1e-6)
+
+
+def test_benchmark_flop_count_matches_the_issue() -> None:
+    """91 M (V12), 114 M (V15), 297 M (V39), 761 M (NTU V25 M2 T64) multiply-adds per sample."""
+    macs = {case.name: forward_macs(case) / 1e6 for case in DEFAULT_CASES}
+    assert round(macs["hand"]) == 91
+    assert round(macs["body"]) == 114
+    assert round(macs["wholebody"]) == 297
+    assert round(macs["ntu"]) == 761
