@@ -21,7 +21,8 @@ at V=39, 761 M for NTU); a train step counts 3x the forward; 1 MAC = 2 FLOP. Ext
 implementation (the temporal shift's interpolation matmuls, batch norm) is not counted.
 
 Compile time is the first call (trace + compile + one run); the median and best of ``--repeats``
-timed calls are reported, with the load average around each measurement (the machine is shared).
+timed calls are reported, the median process CPU time per call (all threads; it moves much less
+than wall time when other processes share the cores), and the load average around each measurement.
 Peak memory is the process's ``ru_maxrss`` after each case (a running maximum). Writes
 ``benchmark.json`` and ``benchmark.md`` to ``--out``. It never fails on speed: it reports.
 """
@@ -103,6 +104,8 @@ class Measurement:
     compile_s: float
     median_ms_per_batch: float
     best_ms_per_batch: float
+    # CPU time of this process per call (all threads): on a shared machine it moves far less than wall time.
+    cpu_ms_per_batch: float
     repeats: int
     gflop_per_batch: float
     peak_rss_mib: float
@@ -129,14 +132,16 @@ def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
 
 
-def _timed(call: Callable[[], object]) -> float:
+def _timed(call: Callable[[], object]) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds) of one call run to completion."""
+    cpu_start = time.process_time()
     start = time.perf_counter()
     jax.block_until_ready(call())
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu_start
 
 
-def _repeat(call: Callable[[], object], repeats: int) -> tuple[float, list[float]]:
-    compile_s = _timed(call)
+def _repeat(call: Callable[[], object], repeats: int) -> tuple[float, list[tuple[float, float]]]:
+    compile_s = _timed(call)[0]
     _timed(call)  # one warm run: allocator and thread pools settle
     return compile_s, [_timed(call) for _ in range(repeats)]
 
@@ -164,12 +169,14 @@ def _config(case: Case) -> model.ModelConfig:
     return model.ModelConfig(num_classes=case.num_classes, num_joints=case.num_joints, num_persons=case.num_persons)
 
 
-def _measurement(case: Case, mode: str, batch_size: int, compile_s: float, times: list[float],
+def _measurement(case: Case, mode: str, batch_size: int, compile_s: float, samples: list[tuple[float, float]],
                  gflop: float, load_before: list[float], **extra: object) -> Measurement:
+    times = [wall for wall, _ in samples]
     return Measurement(
         case=case.name, mode=mode, num_joints=case.num_joints, num_persons=case.num_persons, frames=case.frames,
         batch_size=batch_size, compile_s=compile_s, median_ms_per_batch=1000.0 * statistics.median(times),
-        best_ms_per_batch=1000.0 * min(times), repeats=len(times), gflop_per_batch=gflop,
+        best_ms_per_batch=1000.0 * min(times), cpu_ms_per_batch=1000.0 * statistics.median(cpu for _, cpu in samples),
+        repeats=len(times), gflop_per_batch=gflop,
         peak_rss_mib=_peak_rss_mib(), load_before=load_before, load_after=_load(), extra=dict(extra),
     )
 
@@ -237,7 +244,7 @@ def measure_ensemble(repeats: int, seed: int = 0) -> Measurement:
     gflop = 2e-9 * sum(forward_macs(case) for case in ENSEMBLE_CASES)
     ensemble_case = Case("ensemble body+left+right", 15 + 12 + 12, 1, 32, 18)
     return _measurement(ensemble_case, "ensemble", 1, compile_s, times, gflop, load_before,
-                        p90_ms=1000.0 * float(np.percentile(times, 90)))
+                        p90_ms=1000.0 * float(np.percentile([wall for wall, _ in times], 90)))
 
 
 def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
@@ -245,8 +252,8 @@ def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
     a = jnp.asarray(np.random.default_rng(0).normal(size=(size, size)), jnp.float32)
     b = jnp.asarray(np.random.default_rng(1).normal(size=(size, size)), jnp.float32)
     product = jax.jit(jnp.dot)
-    _, times = _repeat(lambda: product(a, b), repeats)
-    return 2e-9 * size**3 / statistics.median(times)
+    _, samples = _repeat(lambda: product(a, b), repeats)
+    return 2e-9 * size**3 / statistics.median(wall for wall, _ in samples)
 
 
 def environment() -> dict[str, object]:
@@ -313,15 +320,16 @@ def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], en
         "conv/linear MACs (train 3x forward). vs original: the PyTorch figures of issue 7 (V12; other "
         "layouts MAC-scaled, an estimate). load = 1-min load average before/after.",
         "",
-        "| case | V | M | T | mode | batch | compile s | ms/batch median (best) | samples/s | GFLOP/s | "
-        "of peak | vs original | peak RSS MiB | load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | V | M | T | mode | batch | compile s | ms/batch median (best) | CPU ms/batch | samples/s | "
+        "GFLOP/s | of peak | vs original | peak RSS MiB | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, row in zip(measurements, rows):
         ratio = row["speedup_over_original"]
         lines.append(
             f"| {m.case} | {m.num_joints} | {m.num_persons} | {m.frames} | {m.mode} | {m.batch_size} | "
-            f"{m.compile_s:.1f} | {m.median_ms_per_batch:.2f} ({m.best_ms_per_batch:.2f}) | {m.samples_per_s:.1f} | "
+            f"{m.compile_s:.1f} | {m.median_ms_per_batch:.2f} ({m.best_ms_per_batch:.2f}) | {m.cpu_ms_per_batch:.1f} | "
+            f"{m.samples_per_s:.1f} | "
             f"{m.gflop_per_s:.1f} | {100 * row['fraction_of_matmul_peak']:.0f} % | "
             f"{f'{ratio:.1f}x' if ratio is not None else ''} | {m.peak_rss_mib:.0f} | "
             f"{m.load_before[0] if m.load_before else ''}/{m.load_after[0] if m.load_after else ''} |"
@@ -334,7 +342,7 @@ def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], en
 def _print(m: Measurement, peak: float) -> None:
     ratio, _ = original_ratio(m)
     print(f"{m.case:>10} V={m.num_joints:<3} M={m.num_persons} T={m.frames:<3} {m.mode:>8} b{m.batch_size:<3}: "
-          f"{m.median_ms_per_batch:8.2f} ms/batch {m.samples_per_s:8.1f} samples/s {m.gflop_per_s:6.1f} GFLOP/s "
+          f"{m.median_ms_per_batch:8.2f} ms/batch (cpu {m.cpu_ms_per_batch:.1f}) {m.samples_per_s:8.1f} samples/s {m.gflop_per_s:6.1f} GFLOP/s "
           f"({100 * m.gflop_per_s / peak:.0f} % of peak){f', {ratio:.1f}x original' if ratio else ''} "
           f"[compile {m.compile_s:.1f} s, load {m.load_before[:1]}->{m.load_after[:1]}]", flush=True)
 
