@@ -20,23 +20,25 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData, collect, load_json, number_array
+from data_tools.readers.common import ReadError, SourceData, load_json, number_array
 from data_tools.readers.keypoints import (
     BODY_SIZE,
-    NECK,
-    PELVIS,
     assemble_wholebody,
+    check_labels,
     depth_source,
-    fill_midpoint,
+    fill_neck_and_pelvis,
     lift_wholebody,
     need_depth,
+    source_files,
     track_main_person,
+    wholebody_batch,
+    wholebody_sequence,
 )
 
 NUM_KEYPOINTS = 133
@@ -44,7 +46,6 @@ LEFT_HAND = slice(91, 112)
 RIGHT_HAND = slice(112, 133)
 # jaxshift body order -> COCO index (-1: inferred midpoint).
 _BODY_INDEX = (0, -1, 6, 8, 10, 5, 7, 9, -1, 12, 14, 16, 11, 13, 15)
-_LEFT_SHOULDER, _RIGHT_SHOULDER, _LEFT_HIP, _RIGHT_HIP = 5, 2, 12, 9  # in jaxshift body order
 _NPZ_COMPONENTS = (("BODY", 23), ("FACE", 68), ("LEFT_HAND", 21), ("RIGHT_HAND", 21))
 
 # people[t] = [(keypoints (133, 2), scores (133,)), ...]
@@ -80,27 +81,21 @@ def _read_mmpose(path: Path, document: Any) -> tuple[np.ndarray, Frames]:
         where = f"frame {index} (list item {index})"
         if not isinstance(frame, dict) or "instances" not in frame:
             raise ReadError(path, where, "expected an object with 'instances'")
-        number = frame.get("frame_id", index)
-        if isinstance(number, bool) or not isinstance(number, int):
-            raise ReadError(path, f"{where}.frame_id", f"expected an integer, got {number!r:.40}")
-        instances = frame["instances"]
-        if not isinstance(instances, list):
-            raise ReadError(path, f"{where}.instances", "expected a list")
-        people = []
-        for person, instance in enumerate(instances):
-            at = f"{where}.instances[{person}]"
-            if not isinstance(instance, dict):
-                raise ReadError(path, at, "expected an object with 'keypoints' and 'keypoint_scores'")
-            points = number_array(instance.get("keypoints"), path, f"{at}.keypoints", "keypoints")
-            scores = number_array(instance.get("keypoint_scores"), path, f"{at}.keypoint_scores", "keypoint scores")
-            if points.shape != (NUM_KEYPOINTS, 2):
-                raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} [x, y] pairs, got shape {points.shape}")
-            if scores.shape != (NUM_KEYPOINTS,):
-                raise ReadError(path, f"{at}.keypoint_scores", f"expected {NUM_KEYPOINTS} scores, got shape {scores.shape}")
-            people.append((points, scores))
+        number, people = _frame_people(path, where, frame, ("frame_id", index), "instances",
+                                       "expected an object with 'keypoints' and 'keypoint_scores'", _mmpose_person)
         numbers.append(number)
         frames.append(people)
     return _ordered(path, numbers, frames)
+
+
+def _mmpose_person(path: Path, at: str, instance: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    points = number_array(instance.get("keypoints"), path, f"{at}.keypoints", "keypoints")
+    scores = number_array(instance.get("keypoint_scores"), path, f"{at}.keypoint_scores", "keypoint scores")
+    if points.shape != (NUM_KEYPOINTS, 2):
+        raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} [x, y] pairs, got shape {points.shape}")
+    if scores.shape != (NUM_KEYPOINTS,):
+        raise ReadError(path, f"{at}.keypoint_scores", f"expected {NUM_KEYPOINTS} scores, got shape {scores.shape}")
+    return points, scores
 
 
 def _read_openpifpaf_lines(path: Path) -> tuple[np.ndarray, Frames]:
@@ -119,27 +114,49 @@ def _read_openpifpaf_lines(path: Path) -> tuple[np.ndarray, Frames]:
             raise ReadError(path, where, f"expected one JSON object per line ({error})") from None
         if not isinstance(record, dict) or "predictions" not in record:
             raise ReadError(path, where, "expected an object {frame, predictions}")
-        number = record.get("frame", len(frames))
-        if isinstance(number, bool) or not isinstance(number, int):
-            raise ReadError(path, f"{where}.frame", f"expected an integer, got {number!r:.40}")
-        predictions = record["predictions"]
-        if not isinstance(predictions, list):
-            raise ReadError(path, f"{where}.predictions", "expected a list")
-        people = []
-        for person, prediction in enumerate(predictions):
-            at = f"{where}.predictions[{person}]"
-            if not isinstance(prediction, dict):
-                raise ReadError(path, at, "expected an object with 'keypoints'")
-            flat = number_array(prediction.get("keypoints"), path, f"{at}.keypoints", "keypoints")
-            if flat.shape != (NUM_KEYPOINTS * 3,):
-                raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} x, y, c triples, got {flat.size} values")
-            triples = flat.reshape(NUM_KEYPOINTS, 3)
-            people.append((triples[:, :2], triples[:, 2]))
+        number, people = _frame_people(path, where, record, ("frame", len(frames)), "predictions",
+                                       "expected an object with 'keypoints'", _openpifpaf_person)
         numbers.append(number)
         frames.append(people)
     if not frames:
         raise ReadError(path, "line 1", "no frames; expected OpenPifPaf JSON lines {frame, predictions}")
     return _ordered(path, numbers, frames)
+
+
+def _openpifpaf_person(path: Path, at: str, prediction: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    flat = number_array(prediction.get("keypoints"), path, f"{at}.keypoints", "keypoints")
+    if flat.shape != (NUM_KEYPOINTS * 3,):
+        raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} x, y, c triples, got {flat.size} values")
+    triples = flat.reshape(NUM_KEYPOINTS, 3)
+    return triples[:, :2], triples[:, 2]
+
+
+def _frame_people(
+    path: Path,
+    where: str,
+    record: dict[str, Any],
+    number: tuple[str, int],
+    people_key: str,
+    expected_person: str,
+    read_person: Callable[[Path, str, dict[str, Any]], tuple[np.ndarray, np.ndarray]],
+) -> tuple[int, list[tuple[np.ndarray, np.ndarray]]]:
+    """The frame number (``record[number[0]]``, default ``number[1]``) and the people listed under
+    ``people_key`` of one frame record, each parsed by ``read_person(path, where, person)``; MMPose and
+    OpenPifPaf differ only in these names and in how one person is written."""
+    number_key, default = number
+    frame_number = record.get(number_key, default)
+    if isinstance(frame_number, bool) or not isinstance(frame_number, int):
+        raise ReadError(path, f"{where}.{number_key}", f"expected an integer, got {frame_number!r:.40}")
+    entries = record[people_key]
+    if not isinstance(entries, list):
+        raise ReadError(path, f"{where}.{people_key}", "expected a list")
+    people = []
+    for person, entry in enumerate(entries):
+        at = f"{where}.{people_key}[{person}]"
+        if not isinstance(entry, dict):
+            raise ReadError(path, at, expected_person)
+        people.append(read_person(path, at, entry))
+    return frame_number, people
 
 
 def _no_constant(name: str) -> float:
@@ -216,16 +233,8 @@ def coco_wholebody_sequence(
         right[frame], right_valid[frame] = points[RIGHT_HAND], seen[RIGHT_HAND]
     uv, valid = assemble_wholebody(body, body_valid, left, left_valid, right, right_valid)
     joints, mask = lift_wholebody(uv, valid, depth, depth_key, str(path))
-    fill_midpoint(joints, mask, NECK, _LEFT_SHOULDER, _RIGHT_SHOULDER)
-    fill_midpoint(joints, mask, PELVIS, _LEFT_HIP, _RIGHT_HIP)
-    return make_sequence(
-        path.stem,
-        joints[:, None],
-        mask[:, None],
-        frame_time=numbers / fps if fps else numbers,
-        label=label,
-        source_file=str(path),
-    )
+    fill_neck_and_pelvis(joints, mask)
+    return wholebody_sequence(path.stem, joints, mask, numbers, fps, label, str(path))
 
 
 def read_coco_wholebody(
@@ -247,33 +256,14 @@ def read_coco_wholebody(
     """COCO-WholeBody prediction files (a file, or a directory of .json/.jsonl/.npz files) as a lazy
     ``wholebody`` stream (M=1). Depth options as in ``read_openpose``; with several files the depth of
     file X is ``depth/X.npy`` or ``depth/X/`` (X = file name without suffix)."""
-    root = Path(path)
-    if root.is_dir():
-        files = sorted(file for file in root.iterdir() if file.suffix in (".json", ".jsonl", ".npz") and file.is_file())
-        if not files:
-            raise ReadError(root, "", "no .json, .jsonl or .npz prediction files in the directory")
-        single = False
-    elif root.is_file():
-        files, single = [root], True
-    else:
-        raise ReadError(root, "", "no such file or directory")
+    root, files, single = source_files(path, (".json", ".jsonl", ".npz"), "no .json, .jsonl or .npz prediction files in the directory")
     source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
     if source is None:
         raise need_depth(root, "COCO-WholeBody keypoints")
-    class_names = tuple(class_names)
-    labels = dict(labels or {})
-    for name, class_name in labels.items():
-        if class_name not in class_names:
-            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
-    failures: list[tuple[str, str]] = []
+    class_names, labels = check_labels(class_names, labels)
 
-    def read_one(file: Path) -> Sequence:
-        label = class_names.index(labels[file.stem]) if file.stem in labels else -1
-        return coco_wholebody_sequence(
-            file, depth=source, depth_key=None if single else file.stem,
-            min_confidence=min_confidence, fps=fps, gate=gate, label=label,
-        )
+    def read_sequence(file: Path, depth_key: str | None, label: int) -> Sequence:
+        return coco_wholebody_sequence(file, depth=source, depth_key=depth_key, min_confidence=min_confidence,
+                                       fps=fps, gate=gate, label=label)
 
-    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
-                       source=f"data_tools.readers.coco_wholebody: {root}")
-    return SourceData(info=info, sequences=collect(files, read_one, failures), failures=failures)
+    return wholebody_batch("coco_wholebody", root, files, single, class_names, labels, read_sequence)

@@ -4,20 +4,23 @@
 * ``assemble_wholebody``: body (15) + OpenPose-ordered hands (21 each) -> jaxshift's ``wholebody`` (39).
 * ``DepthSource`` / ``lift_wholebody``: 2D pixels become 3D only through ``data_tools.lift`` with real
   depth images; a 2D source without them is an error that says so (no depth is ever guessed).
+* ``source_files`` / ``check_labels`` / ``wholebody_batch`` / ``wholebody_sequence``: the batch-reader
+  scaffolding the three readers share, so each format module keeps only how its files are parsed.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence as Seq
+from typing import Any, Callable, Sequence as Seq
 
 import numpy as np
 
+from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
 from jaxshift.skeleton import OPENPOSE_HAND_POINTS, get_layout
 
 from data_tools.lift import Intrinsics, LiftSettings, lift_sequence
-from data_tools.readers.common import ReadError
+from data_tools.readers.common import ReadError, SourceData, collect
 
 WHOLEBODY = get_layout("wholebody")
 BODY_SIZE = len(WHOLEBODY.groups["body"])
@@ -25,6 +28,12 @@ LEFT_HAND = WHOLEBODY.groups["left_hand"]
 RIGHT_HAND = WHOLEBODY.groups["right_hand"]
 NECK = WHOLEBODY.index("neck")
 PELVIS = WHOLEBODY.index("pelvis")
+LEFT_SHOULDER = WHOLEBODY.index("left_shoulder")
+RIGHT_SHOULDER = WHOLEBODY.index("right_shoulder")
+LEFT_WRIST = WHOLEBODY.index("left_wrist")
+RIGHT_WRIST = WHOLEBODY.index("right_wrist")
+LEFT_HIP = WHOLEBODY.index("left_hip")
+RIGHT_HIP = WHOLEBODY.index("right_hip")
 
 
 def track_main_person(
@@ -125,6 +134,13 @@ def fill_midpoint(points: np.ndarray, valid: np.ndarray, target: int, first: int
     both = valid[:, first] & valid[:, second]
     points[:, target] = np.where(both[:, None], (points[:, first] + points[:, second]) / 2.0, np.nan)
     valid[:, target] = both
+
+
+def fill_neck_and_pelvis(points: np.ndarray, valid: np.ndarray) -> None:
+    """For estimators without those joints (in place): neck = midpoint of the shoulders, pelvis = midpoint
+    of the hips. points (T, 39, D), valid (T, 39) in ``wholebody`` order."""
+    fill_midpoint(points, valid, NECK, LEFT_SHOULDER, RIGHT_SHOULDER)
+    fill_midpoint(points, valid, PELVIS, LEFT_HIP, RIGHT_HIP)
 
 
 class _DepthFiles:
@@ -231,3 +247,81 @@ def lift_wholebody(
     """uv (T, 39, 2) pixels, valid (T, 39) in ``wholebody`` order -> joints (T, 39, 3) metres, mask (T, 39)."""
     frames = source.frames(sequence, len(uv), source_file)
     return lift_sequence(uv, valid, frames, source.intrinsics, "wholebody", source.settings)
+
+
+def wholebody_sequence(
+    name: str, joints: np.ndarray, mask: np.ndarray, frame_numbers: np.ndarray, fps: float | None, label: int, source_file: str
+) -> Sequence:
+    """The main person's joints (T, 39, 3) and mask (T, 39) -> a ``wholebody`` Sequence (M=1).
+
+    frame_numbers (T,): frame_time is frame_numbers / fps, or the frame numbers themselves without an fps.
+    """
+    return make_sequence(
+        name,
+        joints[:, None],
+        mask[:, None],
+        frame_time=frame_numbers / fps if fps else frame_numbers,
+        label=label,
+        source_file=source_file,
+    )
+
+
+def source_files(path: str | Path, suffixes: tuple[str, ...], none_found: str) -> tuple[Path, list[Path], bool]:
+    """A file, or a directory of files ending in one of ``suffixes`` -> (root, files sorted by name, single).
+
+    single: the path was one file, whose depth is then the ``depth`` option itself (see ``DepthSource``).
+    none_found: the message for a directory holding no such file.
+    """
+    root = Path(path)
+    if root.is_dir():
+        files = sorted(file for file in root.iterdir() if file.suffix in suffixes and file.is_file())
+        if not files:
+            raise ReadError(root, "", none_found)
+        return root, files, False
+    if root.is_file():
+        return root, [root], True
+    raise ReadError(root, "", "no such file or directory")
+
+
+def check_labels(
+    class_names: tuple[str, ...] | list[str], labels: dict[str, str] | None
+) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The reader options ``class_names`` and ``labels`` (sequence name -> class name), checked against
+    each other before any file is read."""
+    class_names = tuple(class_names)
+    labels = dict(labels or {})
+    for name, class_name in labels.items():
+        if class_name not in class_names:
+            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
+    return class_names, labels
+
+
+def wholebody_batch(
+    reader: str,
+    root: Path,
+    items: list[Path],
+    single: bool,
+    class_names: tuple[str, ...],
+    labels: dict[str, str],
+    read_sequence: Callable[[Path, str | None, int], Sequence],
+    *,
+    name_of: Callable[[Path], str] = lambda item: item.stem,
+    note: str = "",
+) -> SourceData:
+    """A lazy ``wholebody`` stream (M=1) of ``read_sequence(item, depth_key, label)`` over ``items``.
+
+    reader: the module name under ``data_tools.readers``, recorded in ``DatasetInfo.source`` with ``root``
+    and ``note``. name_of(item): the sequence name that ``labels`` and the per-sequence depth use;
+    depth_key is None when ``single`` (the depth option is that one sequence's own), else that name.
+    Items without a label get -1; a bad item is recorded in ``SourceData.failures`` (``collect``).
+    """
+    failures: list[tuple[str, str]] = []
+
+    def read_one(item: Path) -> Sequence:
+        name = name_of(item)
+        label = class_names.index(labels[name]) if name in labels else -1
+        return read_sequence(item, None if single else name, label)
+
+    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
+                       source=f"data_tools.readers.{reader}: {root}{note}")
+    return SourceData(info=info, sequences=collect(items, read_one, failures), failures=failures)

@@ -28,18 +28,22 @@ from typing import Any, Literal
 
 import numpy as np
 
-from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData, collect
+from data_tools.readers.common import ReadError, SourceData
 from data_tools.readers.keypoints import (
-    NECK,
-    PELVIS,
+    LEFT_WRIST,
+    RIGHT_WRIST,
     assemble_wholebody,
+    check_labels,
     depth_source,
-    fill_midpoint,
+    fill_neck_and_pelvis,
     lift_wholebody,
     need_depth,
+    source_files,
     track_main_person,
+    wholebody_batch,
+    wholebody_sequence,
 )
 
 POSE = "POSE_LANDMARKS"
@@ -57,8 +61,6 @@ BODY_NAMES = (
     "NOSE", None, "RIGHT_SHOULDER", "RIGHT_ELBOW", "RIGHT_WRIST", "LEFT_SHOULDER", "LEFT_ELBOW", "LEFT_WRIST",
     None, "RIGHT_HIP", "RIGHT_KNEE", "RIGHT_ANKLE", "LEFT_HIP", "LEFT_KNEE", "LEFT_ANKLE",
 )
-_LEFT_SHOULDER, _RIGHT_SHOULDER, _LEFT_HIP, _RIGHT_HIP = 5, 2, 12, 9
-_LEFT_WRIST, _RIGHT_WRIST = 7, 4
 _REQUIRED = ("data", "confidence", "point_names", "dims")
 
 
@@ -138,7 +140,7 @@ def _hand_to_world(
     hand, hand_valid = export.points(HANDS[side], HAND_NAMES, person)
     # Hand z is relative to the hand's own wrist, in units of the normalised width: times width it is pixels.
     hand = hand * np.array([1.0, 1.0, export.width])
-    wrist = _LEFT_WRIST if side == "left" else _RIGHT_WRIST
+    wrist = LEFT_WRIST if side == "left" else RIGHT_WRIST
     result = np.zeros_like(hand)
     valid = np.zeros_like(hand_valid)
     for frame in range(export.num_frames):
@@ -178,8 +180,7 @@ def mediapipe_sequence(
                             "coordinates='depth' and depth images (options 'depth', 'intrinsics')")
         body, body_valid = export.points(WORLD, BODY_NAMES, person)
         body = body / np.array([export.width, export.height, 1.0])
-        fill_midpoint(body, body_valid, NECK, _LEFT_SHOULDER, _RIGHT_SHOULDER)
-        fill_midpoint(body, body_valid, PELVIS, _LEFT_HIP, _RIGHT_HIP)
+        fill_neck_and_pelvis(body, body_valid)
         if hands == "scaled":
             left = _hand_to_world(export, person, "left", body, body_valid)
             right = _hand_to_world(export, person, "right", body, body_valid)
@@ -196,19 +197,11 @@ def mediapipe_sequence(
         right = export.points(HANDS["right"], HAND_NAMES, person)
         uv, valid = assemble_wholebody(body[..., :2], body_valid, left[0][..., :2], left[1], right[0][..., :2], right[1])
         joints, mask = lift_wholebody(uv, valid, depth, depth_key, str(path))
-        fill_midpoint(joints, mask, NECK, _LEFT_SHOULDER, _RIGHT_SHOULDER)
-        fill_midpoint(joints, mask, PELVIS, _LEFT_HIP, _RIGHT_HIP)
+        fill_neck_and_pelvis(joints, mask)
     else:
         raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
     frames = np.arange(export.num_frames, dtype=np.float64)
-    return make_sequence(
-        path.stem,
-        joints[:, None],
-        mask[:, None],
-        frame_time=frames / export.fps if export.fps else frames,
-        label=label,
-        source_file=str(path),
-    )
+    return wholebody_sequence(path.stem, joints, mask, frames, export.fps, label, str(path))
 
 
 def read_mediapipe(
@@ -228,31 +221,14 @@ def read_mediapipe(
 ) -> SourceData:
     """Holistic ``.npz`` exports (a file or a directory of them, one sequence each) as a lazy ``wholebody``
     stream (M=1). Depth options as in ``read_openpose`` (used with ``coordinates="depth"``)."""
-    root = Path(path)
-    if root.is_dir():
-        files = sorted(file for file in root.glob("*.npz") if file.is_file())
-        if not files:
-            raise ReadError(root, "", "no .npz exports in the directory")
-        single = False
-    elif root.is_file():
-        files, single = [root], True
-    else:
-        raise ReadError(root, "", "no such file or directory")
+    root, files, single = source_files(path, (".npz",), "no .npz exports in the directory")
     if coordinates not in ("world", "depth"):
         raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
     source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
-    class_names = tuple(class_names)
-    labels = dict(labels or {})
-    for name, class_name in labels.items():
-        if class_name not in class_names:
-            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
-    failures: list[tuple[str, str]] = []
+    class_names, labels = check_labels(class_names, labels)
 
-    def read_one(file: Path) -> Sequence:
-        label = class_names.index(labels[file.stem]) if file.stem in labels else -1
-        return mediapipe_sequence(file, coordinates=coordinates, hands=hands, depth=source,
-                                  depth_key=None if single else file.stem, label=label)
+    def read_sequence(file: Path, depth_key: str | None, label: int) -> Sequence:
+        return mediapipe_sequence(file, coordinates=coordinates, hands=hands, depth=source, depth_key=depth_key, label=label)
 
-    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
-                       source=f"data_tools.readers.mediapipe: {root} (coordinates={coordinates})")
-    return SourceData(info=info, sequences=collect(files, read_one, failures), failures=failures)
+    return wholebody_batch("mediapipe", root, files, single, class_names, labels, read_sequence,
+                           note=f" (coordinates={coordinates})")

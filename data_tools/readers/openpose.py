@@ -28,19 +28,24 @@ from typing import Any, Literal
 
 import numpy as np
 
-from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData, collect, load_json, number_array, require_dir
+from data_tools.readers.common import ReadError, SourceData, load_json, number_array, require_dir
 from data_tools.readers.keypoints import (
     BODY_SIZE,
+    LEFT_HIP,
     PELVIS,
+    RIGHT_HIP,
     DepthSource,
     assemble_wholebody,
+    check_labels,
     depth_source,
     fill_midpoint,
     lift_wholebody,
     need_depth,
     track_main_person,
+    wholebody_batch,
+    wholebody_sequence,
 )
 
 BODY_POINTS = {"body25": 25, "coco18": 18}
@@ -50,7 +55,6 @@ _BODY_INDEX = {
     "body25": tuple(range(BODY_SIZE)),
     "coco18": (0, 1, 2, 3, 4, 5, 6, 7, -1, 8, 9, 10, 11, 12, 13),
 }
-_RIGHT_HIP, _LEFT_HIP = 9, 12  # in jaxshift body order
 _FRAME_NUMBER = re.compile(r"(\d+)(?:_keypoints)?\.json$")
 _PARTS = ("pose", "hand_left", "hand_right")
 
@@ -213,16 +217,9 @@ def openpose_sequence(
     else:
         joints, valid = lift_wholebody(points, valid, depth, depth_key, str(directory))  # type: ignore[arg-type]
     if body == "coco18":
-        fill_midpoint(joints, valid, PELVIS, _RIGHT_HIP, _LEFT_HIP)
+        fill_midpoint(joints, valid, PELVIS, RIGHT_HIP, LEFT_HIP)
     numbers = np.array([number for number, _ in numbered], dtype=np.float64)
-    return make_sequence(
-        directory.name,
-        joints[:, None],
-        valid[:, None],
-        frame_time=numbers / fps if fps else numbers,
-        label=label,
-        source_file=str(directory),
-    )
+    return wholebody_sequence(directory.name, joints, valid, numbers, fps, label, str(directory))
 
 
 def _body_format(frames: list[OpenPoseFrame], body: str) -> str:
@@ -284,26 +281,19 @@ def read_openpose(
     """
     root = require_dir(path, "OpenPose JSON frames (or of sequence directories)")
     source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
-    class_names = tuple(class_names)
-    labels = dict(labels or {})
-    for name, class_name in labels.items():
-        if class_name not in class_names:
-            raise ValueError(f"label '{class_name}' of sequence '{name}' is not in class_names {list(class_names)}")
+    class_names, labels = check_labels(class_names, labels)
     if any(file.suffix == ".json" for file in root.iterdir()):
         directories, single = [root], True
     else:
         directories, single = sorted(entry for entry in root.iterdir() if entry.is_dir()), False
         if not directories:
             raise ReadError(root, "", "no OpenPose .json frames and no sequence directories")
-    failures: list[tuple[str, str]] = []
 
-    def read_one(directory: Path) -> Sequence:
-        label = class_names.index(labels[directory.name]) if directory.name in labels else -1
+    def read_sequence(directory: Path, depth_key: str | None, label: int) -> Sequence:
         return openpose_sequence(
-            directory, variant=variant, body=body, depth=source, depth_key=None if single else directory.name,
+            directory, variant=variant, body=body, depth=source, depth_key=depth_key,
             scale_3d=scale_3d, min_confidence=min_confidence, fps=fps, gate=gate, label=label,
         )
 
-    info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
-                       source=f"data_tools.readers.openpose: {root}")
-    return SourceData(info=info, sequences=collect(directories, read_one, failures), failures=failures)
+    return wholebody_batch("openpose", root, directories, single, class_names, labels, read_sequence,
+                           name_of=lambda directory: directory.name)
