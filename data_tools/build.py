@@ -42,7 +42,7 @@ from data_tools.preprocess import (
     select_group,
 )
 from data_tools.splits import SplitConfig, apply_split, single_person_classes, summarize
-from jaxshift.config import ConfigError, load_yaml, merge, parse_override
+from jaxshift.config import ConfigError, load_yaml, parse_overrides
 from jaxshift.dataset import META_FIELDS, DatasetError, DatasetInfo, Sequence, open_dataset, write_dataset
 from jaxshift.progress import Progress
 from jaxshift.skeleton import get_layout
@@ -371,10 +371,7 @@ def shipped_config(name: str) -> Path:
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> BuildConfig:
     """Load and validate a build config; ``overrides`` are ``key=value`` strings (``--set``)."""
-    merged: dict = {}
-    for text in overrides or []:
-        merged = merge(merged, parse_override(text))
-    return load_yaml(BuildConfig, path, merged or None)
+    return load_yaml(BuildConfig, path, parse_overrides(overrides or []) or None)
 
 
 def build_from_yaml(path: str | Path, overrides: list[str] | None = None, *, show_progress: bool = True) -> BuildResult:

@@ -20,7 +20,7 @@ import numpy as np
 
 from data_tools.synthetic.generator import Recording, SynthConfig, dataset_info, num_recordings, recordings, splits
 from data_tools.synthetic.sensor import project, render_depth
-from jaxshift.config import ConfigError, load_yaml, merge, parse_override
+from jaxshift.config import ConfigError, load_yaml, parse_overrides
 from jaxshift.dataset import write_dataset
 from jaxshift.progress import Progress
 
@@ -93,9 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="override a config field, e.g. --set takes_per_class=6 (repeatable)")
     args = parser.parse_args(argv)
     try:
-        overrides: dict = {}
-        for text in args.set:
-            overrides = merge(overrides, parse_override(text))
+        overrides = parse_overrides(args.set)
         if args.seed is not None:
             overrides["seed"] = args.seed
         config = load_yaml(SynthConfig, args.config, overrides)

@@ -24,7 +24,7 @@ import numpy as np
 
 from experiments import thesis
 from jaxshift import fusion, plots
-from jaxshift.config import ConfigError, load_yaml, merge, parse_override, to_dict
+from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
 from jaxshift.fusion import HandRuleWeights
 
@@ -388,9 +388,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="override a config value, e.g. --set search.step=0.05 (repeatable)")
     args = parser.parse_args(argv)
     try:
-        overrides: dict = {}
-        for text in args.set:
-            overrides = merge(overrides, parse_override(text))
+        overrides = parse_overrides(args.set)
         config = load_yaml(FusionSearchConfig, args.config, overrides)
         data = run(config)
     except (ConfigError, ValueError, OSError) as error:

@@ -17,7 +17,7 @@ import dataclasses
 import types
 import typing
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+from typing import Any, Iterable, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
@@ -222,6 +222,14 @@ def to_dict(config: Any) -> Any:
     if isinstance(config, dict):
         return {key: to_dict(value) for key, value in config.items()}
     return config
+
+
+def parse_overrides(texts: Iterable[str]) -> dict:
+    """Several ``--set`` strings merged into one nested override mapping (later ones win)."""
+    merged: dict = {}
+    for text in texts:
+        merged = merge(merged, parse_override(text))
+    return merged
 
 
 def parse_override(text: str) -> dict:

@@ -31,7 +31,8 @@ class ScoresError(ValueError):
     """Scores that are inconsistent (shapes, duplicate ids, missing ids); the message says which."""
 
 
-def _show(ids: Sequence[str], limit: int = 5) -> str:
+def format_ids(ids: Sequence[str], limit: int = 5) -> str:
+    """The first few sample ids for an error message, and how many more there are."""
     shown = ", ".join(repr(str(sample_id)) for sample_id in list(ids)[:limit])
     more = len(ids) - limit
     return shown + (f", ... ({more} more)" if more > 0 else "")
@@ -77,7 +78,7 @@ class Scores:
         if len(index) != num:
             counts = Counter(ids.tolist())
             duplicates = sorted(sample_id for sample_id, count in counts.items() if count > 1)
-            raise ScoresError(f"{where}: {len(duplicates)} duplicate sample ids: {_show(duplicates)}")
+            raise ScoresError(f"{where}: {len(duplicates)} duplicate sample ids: {format_ids(duplicates)}")
         bad = np.flatnonzero((labels < 0) | (labels >= len(self.class_names)))
         if len(bad):
             raise ScoresError(
@@ -111,7 +112,7 @@ class Scores:
         if missing:
             raise ScoresError(
                 f"scores '{self.name}': {len(missing)} of {len(sample_ids)} requested sample ids are missing: "
-                f"{_show(missing)}"
+                f"{format_ids(missing)}"
             )
         rows = np.array([self._index[sample_id] for sample_id in sample_ids], dtype=np.int64)
         return Scores(

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift.evaluate import Scores, ScoresError, _show, label_ranks
+from jaxshift.evaluate import Scores, format_ids, label_ranks
 
 WEIGHT_TOLERANCE = 1e-6
 # Elements (grid points x samples x classes) evaluated per compiled call; bounds memory to ~64 MiB.
@@ -66,7 +66,7 @@ def align(scores_list: Sequence[Scores]) -> list[Scores]:
         for scores, ids in zip(scores_list, id_sets):
             missing = sorted(union - ids)
             if missing:
-                lines.append(f"'{scores.name}' lacks {len(missing)} of them: {_show(missing)}")
+                lines.append(f"'{scores.name}' lacks {len(missing)} of them: {format_ids(missing)}")
         raise FusionError(
             f"cannot fuse {', '.join(repr(s.name) for s in scores_list)}: their sample ids differ "
             f"({len(union)} ids in all); " + "; ".join(lines)
@@ -392,7 +392,7 @@ class HandRuleCases:
         index = {sample_id: row for row, sample_id in enumerate(self.sample_ids)}
         missing = [str(s) for s in sample_ids if str(s) not in index]
         if missing:
-            raise FusionError(f"body+left+right: {len(missing)} requested samples are not in its set: {_show(missing)}")
+            raise FusionError(f"body+left+right: {len(missing)} requested samples are not in its set: {format_ids(missing)}")
         rows = np.array([index[str(s)] for s in sample_ids], dtype=np.int64)
         return HandRuleCases(
             self.sample_ids[rows], self.labels[rows], self.stacked[:, rows], self.left_valid[rows],

@@ -132,7 +132,7 @@ def test_assign_by_body_id_follows_the_id_not_the_list_position(tmp_path: Path) 
 def test_zero_joints_and_absent_bodies_are_missing_not_coordinates(tmp_path: Path) -> None:
     body = moving_body(3, 0.0, 0.1)
     body[1][4] = 0.0
-    path = write(tmp_path, "S001C001P001R001A001.skeleton", skeleton_text([[body[0]], [body[1]], []]))
+    write(tmp_path, "S001C001P001R001A001.skeleton", skeleton_text([[body[0]], [body[1]], []]))
     source = READERS["ntu"](tmp_path)
     (sequence,) = list(source.sequences)
     assert not sequence.mask[1, 0, 4] and np.isnan(sequence.joints[1, 0, 4]).all()
