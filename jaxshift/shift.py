@@ -8,7 +8,10 @@ shift a copy of contiguous rows and lets XLA fuse batch norm around it without t
   rows. Its VJP applies the inverse permutation (also a gather) instead of autodiff's scatter-add.
 * :func:`temporal_shift` - the adaptive temporal shift: per-channel learnable positions, bilinear
   sampling at ``(t*stride + ypos (+0.5 if strided), v + xpos)``, zero padding, floor semantics.
-  Its VJP computes the exact adjoint with dynamic slices, and the position gradient either by the
+  The frame pass is one batched matmul per shift with a per-channel interpolation matrix; the joint
+  pass selects static neighbours when every |xpos| < 1 and reads per-channel windows otherwise
+  (a ``lax.cond`` on the values: both exact, see docs/performance.md). Its VJP is the exact adjoint
+  (matmuls, pads, slices; no scatter), and the position gradient either by the
   original CUDA extension's rule (``gradient="reference"``: ypos gets ``0.01*sign(raw)``, or
   ``1e-4`` where ``raw == 0``; xpos gets 0) or as the true gradient (``gradient="autodiff"``).
 
