@@ -131,7 +131,6 @@ def _split_position(position: jax.Array, length_in: int, window: int) -> tuple[j
 
 def _windows(x: jax.Array, start: jax.Array, axis: int, window: int) -> jax.Array:
     """Per channel c (axis 0), ``x[c]`` along ``axis`` read at ``start[c] + j`` for j < window, zero outside."""
-    length_in = x.shape[axis]
     pad = [(0, 0)] * x.ndim
     pad[axis] = (window, window)
     padded = jnp.pad(x, pad)
