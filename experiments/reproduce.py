@@ -80,7 +80,7 @@ class ReproduceConfig:
 
 
 def load_preset(preset: str) -> tuple[ReproduceConfig, Path]:
-    """``quick`` / ``full`` (experiments/configs/reproduce_<name>.yaml) or a YAML path."""
+    """``smoke`` / ``quick`` / ``full`` (experiments/configs/reproduce_<name>.yaml) or a YAML path."""
     path = Path(preset)
     if not path.suffix:
         path = CONFIGS / f"reproduce_{preset}.yaml"
@@ -371,7 +371,7 @@ def report_markdown(report: dict[str, Any]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.reproduce", description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="quick", help="quick, full, or a preset YAML path (default: quick)")
+    parser.add_argument("--preset", default="quick", help="smoke, quick, full, or a preset YAML path (default: quick)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: results/reproduce_<preset>)")
     parser.add_argument("--resume", action="store_true", help="keep the finished steps of an earlier run in --out")
     args = parser.parse_args(argv)

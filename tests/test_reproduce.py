@@ -22,7 +22,7 @@ from jaxshift.train import load_train_config
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("preset", ["quick", "medium", "full"])
+@pytest.mark.parametrize("preset", ["smoke", "quick", "full"])
 def test_presets_name_existing_configs_that_load(preset, monkeypatch) -> None:
     monkeypatch.chdir(ROOT)
     config, path = reproduce.load_preset(preset)
@@ -37,7 +37,7 @@ def test_presets_name_existing_configs_that_load(preset, monkeypatch) -> None:
 
 
 def test_bad_presets_and_non_empty_output_are_refused(tmp_path) -> None:
-    with pytest.raises(ConfigError, match="no preset 'tiny'; presets: full, medium, quick"):
+    with pytest.raises(ConfigError, match="no preset 'tiny'; presets: full, quick, smoke"):
         reproduce.load_preset("tiny")
     with pytest.raises(ConfigError, match="groups .'feet'. are not thesis joint groups"):
         build(reproduce.ReproduceConfig, {"preset": "x", "groups": ["body", "feet"]})
