@@ -22,6 +22,7 @@ from data_tools.synthetic.generator import Recording, SynthConfig, dataset_info,
 from data_tools.synthetic.sensor import project, render_depth
 from jaxshift.config import ConfigError, load_yaml, parse_overrides
 from jaxshift.dataset import write_dataset
+from jaxshift.files import atomic_write
 from jaxshift.progress import Progress
 
 DEFAULT_OUT = Path("data/synthetic")
@@ -70,14 +71,12 @@ def _write_rgbd(path: Path, rgbd: list[Recording], config: SynthConfig) -> Path:
         truth.append(recording.joints_true.astype(np.float32))
         ids.append(recording.sequence.sample_id)
         offsets.append(offsets[-1] + recording.sequence.num_frames)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial.npz")
-    np.savez_compressed(
-        partial, sample_id=np.array(ids), offsets=np.array(offsets, dtype=np.int64),
-        keypoints_2d=np.concatenate(keypoints), depth=np.stack(depth), joints_true=np.concatenate(truth),
-        intrinsics=np.array([camera.fx, camera.fy, camera.cx, camera.cy]), depth_scale=np.array(0.001),
-    )
-    partial.replace(path)
+    with atomic_write(path) as partial, open(partial, "wb") as handle:
+        np.savez_compressed(
+            handle, sample_id=np.array(ids), offsets=np.array(offsets, dtype=np.int64),
+            keypoints_2d=np.concatenate(keypoints), depth=np.stack(depth), joints_true=np.concatenate(truth),
+            intrinsics=np.array([camera.fx, camera.fy, camera.cx, camera.cy]), depth_scale=np.array(0.001),
+        )
     return path
 
 

@@ -14,8 +14,6 @@ every array is read in full on load, so truncation or corruption is reported, ne
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +23,7 @@ import jax
 import numpy as np
 
 from jaxshift.config import build
+from jaxshift.files import atomic_write
 from jaxshift.model import ModelConfig
 
 FORMAT = "jaxshift-checkpoint"
@@ -100,17 +99,8 @@ def save(
     except TypeError as error:
         raise TypeError(f"checkpoint meta for {path} is not JSON-able: {error}") from None
     arrays[_META_KEY] = np.frombuffer(header_bytes, dtype=np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            np.savez(handle, **arrays)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temp_name, path)
-    except BaseException:
-        Path(temp_name).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as partial, open(partial, "wb") as handle:
+        np.savez(handle, **arrays)
     return path
 
 

@@ -37,6 +37,7 @@ from typing import Iterable, Iterator
 import h5py
 import numpy as np
 
+from jaxshift.files import atomic_write
 from jaxshift.skeleton import get_layout
 
 SCHEMA = "jaxshift-skeleton/1"
@@ -143,10 +144,8 @@ def write_dataset(
             )
     offsets = np.zeros(len(sequences) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([sequence.num_frames for sequence in sequences])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
     shape_tail = (info.num_persons, layout.num_joints)
-    with h5py.File(partial, "w") as handle:
+    with atomic_write(path) as partial, h5py.File(partial, "w") as handle:
         handle.attrs["schema"] = SCHEMA
         handle.attrs["layout"] = info.layout
         handle.attrs["num_persons"] = info.num_persons
@@ -172,7 +171,6 @@ def write_dataset(
             if len(values) != len(sequences):
                 raise DatasetError(f"{path}: split '{name}' has {len(values)} entries for {len(sequences)} samples")
             put(group, name, list(values), _STR)
-    partial.replace(path)
     return path
 
 

@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxshift.files import atomic_write
+
 DEFAULT_TOPK: tuple[int, ...] = (1, 3, 5)
 
 
@@ -222,17 +224,15 @@ def compute_metrics(scores: Scores, topk: Sequence[int] = DEFAULT_TOPK) -> Metri
 def save_scores(scores: Scores, path: str | Path) -> Path:
     """Write ``scores`` as .npz (sample_id, label, scores, class_names, name); atomic."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial.npz")
-    np.savez(
-        partial,
-        sample_id=scores.sample_ids.astype(str),
-        label=scores.labels,
-        scores=scores.scores,
-        class_names=np.array(scores.class_names, dtype=str),
-        name=np.array(scores.name),
-    )
-    partial.replace(path)
+    with atomic_write(path) as partial, open(partial, "wb") as handle:
+        np.savez(
+            handle,
+            sample_id=scores.sample_ids.astype(str),
+            label=scores.labels,
+            scores=scores.scores,
+            class_names=np.array(scores.class_names, dtype=str),
+            name=np.array(scores.name),
+        )
     return path
 
 

@@ -22,7 +22,6 @@ import dataclasses
 import functools
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +44,7 @@ from jaxshift.data import (
     num_train_batches,
     train_batch_indices,
 )
+from jaxshift.files import atomic_write
 from jaxshift.optim import SGD, OptimConfig, learning_rate, make_sgd, trainable_names
 from jaxshift.parallel import DataParallel, ParallelConfig, make_data_parallel, to_host
 from jaxshift.progress import Progress
@@ -416,9 +416,8 @@ def _meta(prepared: _Prepared, *, epoch: int, step: int, val: dict, extra: dict 
 
 
 def _write_json(path: Path, data: dict) -> None:
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(partial, path)
+    with atomic_write(path) as partial:
+        partial.write_text(json.dumps(data, indent=2) + "\n")
 
 
 def _trim_metrics(path: Path, keep_epochs: int) -> None:

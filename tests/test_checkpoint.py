@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshift import checkpoint, model
+from jaxshift import checkpoint, files, model
 from jaxshift.tree import flatten
 
 CONFIG = model.ModelConfig(num_classes=7, num_joints=12, num_persons=1, shift_gradient="autodiff")
@@ -62,7 +62,7 @@ def test_a_crash_while_writing_leaves_the_old_file_intact(tmp_path: Path, monkey
     def crash(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(checkpoint.os, "replace", crash)
+    monkeypatch.setattr(files.os, "replace", crash)  # the atomic rename every writer goes through
     with pytest.raises(OSError, match="disk full"):
         _save(path, meta={"model_config": asdict(CONFIG), "epoch": 3})
     assert path.read_bytes() == before

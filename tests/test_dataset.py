@@ -76,3 +76,20 @@ def test_reader_refuses_foreign_files(tmp_path):
         handle.attrs["schema"] = "something-else"
     with pytest.raises(DatasetError, match="schema is 'something-else'"):
         open_dataset(tmp_path / "other.h5")
+
+
+def test_atomic_write_leaves_no_trace_on_error(tmp_path):
+    from jaxshift.files import atomic_write
+
+    target = tmp_path / "report.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_write(target) as partial:
+            partial.write_text("half")
+            raise RuntimeError("crash while writing")
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+    with atomic_write(target) as partial:
+        partial.write_text("new")
+    assert target.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]

@@ -33,6 +33,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from jaxshift.dataset import META_FIELDS, DatasetInfo, Sequence, make_sequence, open_dataset
+from jaxshift.files import atomic_write
 from jaxshift.skeleton import LAYOUTS, get_layout
 
 from data_tools.readers.common import ReadError, SourceData, collect, read_class_names
@@ -282,11 +283,8 @@ def write_pyskl(
         "jaxshift": {"layout": info.layout, "num_persons": info.num_persons,
                      "class_names": list(info.class_names), "source": info.source},
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    with open(partial, "wb") as handle:
+    with atomic_write(path) as partial, open(partial, "wb") as handle:
         pickle.dump(document, handle, protocol=4)
-    partial.replace(path)
     return path
 
 
