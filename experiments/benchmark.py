@@ -10,8 +10,12 @@ Measured in one process, back to back (docs/performance.md):
   forward, mean cross-entropy, gradients with the reference shift-position rule, the original's
   nesterov SGD with per-name weight decay, new BN state; params and optimiser state donated).
 * ``eval``: the jitted eval-mode forward (logits).
-* ``ensemble``: one decision of the body (V=15) + left hand (V=12) + right hand (V=12) networks on
-  a 32-frame window at batch 1: three forwards, softmax, weighted sum, argmax, in one jitted call.
+* ``ensemble``: one live decision of the body (V=15) + left hand (V=12) + right hand (V=12) networks
+  on a 32-frame window at batch 1, through :class:`jaxshift.realtime.EnsembleDecider` (numpy windows
+  in; prepared networks with constant-folded parameters, spread over the CPU devices; Algorithm 1
+  on the host). The benchmark asks XLA for one CPU device per core before importing JAX (unless
+  XLA_FLAGS sets a count). ``ensemble-plain`` is the baseline: the three forwards, softmax and a
+  weighted sum in one jitted call with the parameters as arguments, on one device.
 * ``matmul peak``: a 2048^3 float32 ``jnp.dot`` measured before and after the model cases; the
   achieved GFLOP/s of every case is reported as a fraction of the larger of the two.
 
@@ -42,11 +46,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+from jaxshift.cpu_devices import request_cpu_devices
 
-from jaxshift import model, optim, train
+# One CPU device per core for the live ensemble (its networks run concurrently on different devices);
+# it must be asked for before JAX is imported, and an XLA_FLAGS device count set by the user wins.
+request_cpu_devices(os.cpu_count() or 1)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxshift import model, optim, realtime, train  # noqa: E402
 from jaxshift.augment import AugmentConfig
 
 
@@ -75,22 +85,9 @@ ORIGINAL_V12 = {"train_16": 23.6, "eval_16": 116.0, "eval_1": 39.0}
 TRAIN_FLOP_FACTOR = 3.0
 
 
-def forward_macs(case: Case, in_channels: int = 3) -> int:
-    """Multiply-adds per sample of the 1x1 convolutions, gcn linear maps and fc (the issue's model cost)."""
-    joints_frames = case.num_joints * case.num_persons
-    frames = case.frames
-    total = 0
-    for spec in model.block_specs(in_channels):
-        C, D = spec.in_channels, spec.out_channels
-        frames_out = frames // spec.stride
-        total += C * D * joints_frames * frames  # gcn Linear_weight
-        if spec.has_down:
-            total += C * D * joints_frames * frames  # gcn down 1x1 conv
-        total += D * D * joints_frames * frames  # tcn temporal_linear (before the strided shift)
-        if spec.residual == "conv":
-            total += C * D * joints_frames * frames_out
-        frames = frames_out
-    return total + model.FEATURE_CHANNELS * case.num_classes
+def forward_macs(case: Case) -> int:
+    """Multiply-adds per sample of ``case`` (:func:`jaxshift.model.forward_macs`, the issue's model cost)."""
+    return model.forward_macs(_config(case), case.frames)
 
 
 @dataclass
@@ -222,29 +219,58 @@ ENSEMBLE_CASES: tuple[Case, ...] = (
 )
 
 
-def measure_ensemble(repeats: int, seed: int = 0) -> Measurement:
-    """Batch-1 decision of body + left + right: softmax of each network, weighted sum, argmax; one jit."""
-    configs = tuple(_config(case) for case in ENSEMBLE_CASES)
-    networks = []
-    for index, config in enumerate(configs):
+def _ensemble_networks(seed: int) -> dict[str, realtime.Network]:
+    networks = {}
+    for index, (name, case) in enumerate(zip(realtime.MEMBERS, ENSEMBLE_CASES)):
+        config = _config(case)
         params, state = model.init(jax.random.PRNGKey(seed + index), config)
-        networks.append((_trained_like(params, seed + index), state))
+        networks[name] = realtime.Network(config, _trained_like(params, seed + index), state)
+    return networks
+
+
+ENSEMBLE_MACS = sum(forward_macs(case) for case in ENSEMBLE_CASES)
+ENSEMBLE_CASE = Case("ensemble body+left+right", 15 + 12 + 12, 1, 32, 18)
+
+
+def measure_ensemble(repeats: int, seed: int = 0) -> Measurement:
+    """One live decision (:class:`jaxshift.realtime.EnsembleDecider`): numpy windows in, Algorithm 1's
+    decision out; prepared, constant-folded networks spread over the CPU devices."""
+    networks = _ensemble_networks(seed)
+    class_names = [f"class{index}" for index in range(ENSEMBLE_CASES[0].num_classes - 1)] + ["REST"]
+    load_before = _load()
+    start = time.perf_counter()
+    decider = realtime.EnsembleDecider(networks, frames=ENSEMBLE_CASES[0].frames, class_names=class_names)
+    build_s = time.perf_counter() - start
+    windows = {name: np.asarray(_inputs(case, 1, seed + index)[0][0])
+               for index, (name, case) in enumerate(zip(realtime.MEMBERS, ENSEMBLE_CASES))}
+    _, times = _repeat(lambda: decider(windows).fused, repeats)
+    placement = {name: str(device) for name, device in decider.placement.items()}
+    return _measurement(ENSEMBLE_CASE, "ensemble", 1, build_s, times, 2e-9 * ENSEMBLE_MACS, load_before,
+                        p90_ms=1000.0 * float(np.percentile([wall for wall, _ in times], 90)),
+                        placement=placement, variant="EnsembleDecider")
+
+
+def measure_ensemble_plain(repeats: int, seed: int = 0) -> Measurement:
+    """The same three networks as one jitted call with parameters as arguments, on one device (the baseline)."""
+    networks = _ensemble_networks(seed)
+    members = [networks[name] for name in realtime.MEMBERS]
     windows = tuple(_inputs(case, 1, seed + index)[0] for index, case in enumerate(ENSEMBLE_CASES))
-    weights = jnp.full((len(configs),), 1.0 / len(configs), jnp.float32)
+    weights = jnp.full((len(members),), 1.0 / len(members), jnp.float32)
+    configs = tuple(member.config for member in members)
+    trees = [(member.params, member.state) for member in members]
 
     @jax.jit
-    def decide(networks, windows, weights):
+    def decide(trees, windows, weights):
         scores = [jax.nn.softmax(model.apply(config, params, state, x, train=False)[0], axis=-1)
-                  for config, (params, state), x in zip(configs, networks, windows)]
+                  for config, (params, state), x in zip(configs, trees, windows)]
         fused = sum(weight * score for weight, score in zip(weights, scores))
         return jnp.argmax(fused, axis=-1), fused
 
     load_before = _load()
-    compile_s, times = _repeat(lambda: decide(networks, windows, weights), repeats)
-    gflop = 2e-9 * sum(forward_macs(case) for case in ENSEMBLE_CASES)
-    ensemble_case = Case("ensemble body+left+right", 15 + 12 + 12, 1, 32, 18)
-    return _measurement(ensemble_case, "ensemble", 1, compile_s, times, gflop, load_before,
-                        p90_ms=1000.0 * float(np.percentile([wall for wall, _ in times], 90)))
+    compile_s, times = _repeat(lambda: decide(trees, windows, weights), repeats)
+    return _measurement(ENSEMBLE_CASE, "ensemble-plain", 1, compile_s, times, 2e-9 * ENSEMBLE_MACS, load_before,
+                        p90_ms=1000.0 * float(np.percentile([wall for wall, _ in times], 90)),
+                        variant="one jit, parameters as arguments, one device")
 
 
 def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
@@ -316,7 +342,8 @@ def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], en
         f"before/after): {' / '.join(f'{p:.0f}' for p in peaks)} GFLOP/s.",
         "",
         "train = the trainer's jitted SGD step (forward, loss, gradient, update); eval = jitted forward; "
-        "ensemble = body V15 + left V12 + right V12 decision at batch 1, T=32. GFLOP/s counts the model's "
+        "ensemble = body V15 + left V12 + right V12 live decision at batch 1, T=32 (EnsembleDecider; "
+        "ensemble-plain: one jit with parameters as arguments, one device; compile s = build time). GFLOP/s counts the model's "
         "conv/linear MACs (train 3x forward). vs original: the PyTorch figures of issue 7 (V12; other "
         "layouts MAC-scaled, an estimate). load = 1-min load average before/after.",
         "",
@@ -391,8 +418,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 measurements.append(measure_eval(case, batch_size, repeats))
                 _print(measurements[-1], peaks[0])
     if "ensemble" in args.modes:
-        measurements.append(measure_ensemble(max(repeats * 10, 20)))
-        _print(measurements[-1], peaks[0])
+        for measure in (measure_ensemble, measure_ensemble_plain):
+            measurements.append(measure(max(repeats * 10, 20)))
+            _print(measurements[-1], peaks[0])
     peaks.append(matmul_peak_gflops())
     print(f"matmul peak {peaks[1]:.1f} GFLOP/s at the end, load {_load()}", flush=True)
     json_path, md_path = write_report(measurements, peaks, environment(), args.out)

@@ -400,6 +400,33 @@ class HandRuleCases:
         )
 
 
+def algorithm1_cases(stacked: np.ndarray, left_valid: np.ndarray, right_valid: np.ndarray, rest: int) -> np.ndarray:
+    """(N,) index into ``CASES`` of each sample, from ``stacked: (3, N, K)`` (body, left, right)
+    scores and the hands' validity (N,): Algorithm 1's branches, one place for batch and live use."""
+    left_valid, right_valid = np.asarray(left_valid, bool), np.asarray(right_valid, bool)
+    num_samples = stacked.shape[1]
+    predicted = np.argmax(stacked, axis=-1) if num_samples else np.zeros((3, 0), np.int64)
+    body_rest, left_rest, right_rest = (predicted[row] == rest for row in range(3))
+    both = left_valid & right_valid
+    only_left = left_valid & ~right_valid
+    only_right = right_valid & ~left_valid
+    case_of = {name: row for row, name in enumerate(_CASE_NAMES)}
+    case = np.full(num_samples, case_of["no_hand_valid"], np.int64)
+    case[both] = case_of["both_valid/active"]
+    case[both & left_rest & ~right_rest] = case_of["both_valid/left_resting"]
+    case[both & ~left_rest & right_rest] = case_of["both_valid/right_resting"]
+    case[only_left] = case_of["left_valid/active"]
+    case[only_left & left_rest & ~body_rest] = case_of["left_valid/left_resting"]
+    case[only_right] = case_of["right_valid/active"]
+    case[only_right & right_rest & ~body_rest] = case_of["right_valid/right_resting"]
+    return case
+
+
+def combination_weights(combination: str, weights: HandRuleWeights) -> tuple[float, ...]:
+    """The weights ``combination`` (a key of ``COMBINATIONS``) applies, in its networks' order."""
+    return (1.0,) if combination == "body" else getattr(weights, combination)
+
+
 def hand_rule_cases(
     body: Scores,
     left: Scores,
@@ -455,27 +482,13 @@ def hand_rule_cases(
         stacked[2, right_valid] = right.select(ids[right_valid]).scores
         _check_labels([body.select(ids[right_valid]), right.select(ids[right_valid])])
 
-    predicted = np.argmax(stacked, axis=-1) if num_samples else np.zeros((3, 0), np.int64)
-    body_rest, left_rest, right_rest = (predicted[row] == rest for row in range(3))
-    both = left_valid & right_valid
-    only_left = left_valid & ~right_valid
-    only_right = right_valid & ~left_valid
-    case_of = {name: row for row, name in enumerate(_CASE_NAMES)}
-    case = np.full(num_samples, case_of["no_hand_valid"], np.int64)
-    case[both] = case_of["both_valid/active"]
-    case[both & left_rest & ~right_rest] = case_of["both_valid/left_resting"]
-    case[both & ~left_rest & right_rest] = case_of["both_valid/right_resting"]
-    case[only_left] = case_of["left_valid/active"]
-    case[only_left & left_rest & ~body_rest] = case_of["left_valid/left_resting"]
-    case[only_right] = case_of["right_valid/active"]
-    case[only_right & right_rest & ~body_rest] = case_of["right_valid/right_resting"]
     return HandRuleCases(
         sample_ids=ids,
         labels=body.labels[keep],
         stacked=stacked,
         left_valid=left_valid,
         right_valid=right_valid,
-        case=case,
+        case=algorithm1_cases(stacked, left_valid, right_valid, rest),
         class_names=class_names,
         rest_class=rest_class,
         excluded=excluded,
@@ -492,7 +505,7 @@ def hand_rule_fuse(cases: HandRuleCases, weights: HandRuleWeights = HandRuleWeig
         chosen = np.flatnonzero(combination == row)
         if len(chosen) == 0:
             continue
-        values = (1.0,) if combination_name == "body" else getattr(weights, combination_name)
+        values = combination_weights(combination_name, weights)
         stacked = cases.stacked[[_NETWORK_ROW[m] for m in members]][:, chosen]
         fused[chosen] = np.asarray(_weighted_sum(jnp.asarray([values], jnp.float32), jnp.asarray(stacked)))[0]
     return Scores(cases.sample_ids, cases.labels, fused, cases.class_names, name)

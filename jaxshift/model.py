@@ -114,6 +114,24 @@ class Entry:
     scale: float = 0.0
 
 
+def forward_macs(config: ModelConfig, frames: int) -> int:
+    """Multiply-adds per sample of the 1x1 convolutions, gcn linear maps and fc for ``frames`` input
+    frames (the model cost issue 7 quotes: 91 M at V=12, T=32). Shift and batch-norm work is not counted."""
+    joints = config.num_joints * config.num_persons
+    total = 0
+    for spec in block_specs(config.in_channels):
+        C, D = spec.in_channels, spec.out_channels
+        frames_out = frames // spec.stride
+        total += C * D * joints * frames  # gcn Linear_weight
+        if spec.has_down:
+            total += C * D * joints * frames  # gcn down 1x1 conv
+        total += D * D * joints * frames  # tcn temporal_linear (before the strided shift)
+        if spec.residual == "conv":
+            total += C * D * joints * frames_out
+        frames = frames_out
+    return total + FEATURE_CHANNELS * config.num_classes
+
+
 def _batch_norm_entries(prefix: str, features: int) -> Iterator[Entry]:
     yield Entry(f"{prefix}.weight", (features,), "param", "ones")
     yield Entry(f"{prefix}.bias", (features,), "param", "zeros")
@@ -262,21 +280,27 @@ def _gcn(
     return jax.nn.relu(h + down), new_state
 
 
+def _temporal_shift(config: ModelConfig, positions: Params, x: jax.Array, stride: int, train: bool) -> jax.Array:
+    """One temporal shift; with a ``plan`` from :func:`prepare` its position-derived operands are reused."""
+    plan = positions.get("plan")
+    if plan is None:
+        return shift.temporal_shift(x, positions["xpos"], positions["ypos"], stride=stride, gradient=config.shift_gradient)
+    if train:
+        raise ValueError("parameters from model.prepare are for inference only (apply with train=False); "
+                         "train the checkpoint's own parameters")
+    return shift.apply_temporal_plan(x, plan)
+
+
 def _tcn(
     config: ModelConfig, spec: BlockSpec, params: Params, state: State, x: jax.Array, train: bool
 ) -> tuple[jax.Array, State]:
     """Shift_tcn on ``x: (D, V, B, T)`` -> ``(D, V, B, T // stride)``; no ReLU after bn2."""
     new_state: State = {}
-    gradient = config.shift_gradient
     x, new_state["bn"] = nn.batch_norm(x, params["bn"], state["bn"], nn.channel_layout(), train=train)
-    x = shift.temporal_shift(
-        x, params["shift_in"]["xpos"], params["shift_in"]["ypos"], stride=1, gradient=gradient
-    )
+    x = _temporal_shift(config, params["shift_in"], x, 1, train)
     linear = params["temporal_linear"]
     x = jax.nn.relu(nn.channel_matmul(linear["weight"], x) + linear["bias"].reshape(-1, 1, 1, 1))
-    x = shift.temporal_shift(
-        x, params["shift_out"]["xpos"], params["shift_out"]["ypos"], stride=spec.stride, gradient=gradient
-    )
+    x = _temporal_shift(config, params["shift_out"], x, spec.stride, train)
     x, new_state["bn2"] = nn.batch_norm(x, params["bn2"], state["bn2"], nn.channel_layout(), train=train)
     return x, new_state
 
@@ -366,6 +390,34 @@ def apply(
     Pure and jittable with ``config`` and ``train`` static.
     """
     return _network(config, params, state, x, train)
+
+
+def prepare(config: ModelConfig, params: Params, *, frames: int) -> Params:
+    """Inference parameters for windows of ``frames`` frames: ``params`` plus, beside every temporal
+    shift's ``xpos``/``ypos``, its ``plan`` (interpolation matrix and joint rows, see
+    :func:`jaxshift.shift.temporal_plan`), so :func:`apply` with ``train=False`` no longer rebuilds
+    them from the positions on every call. The same operations, so the same logits up to how XLA
+    fuses them (~1e-7 relative).
+
+    Raises ValueError if ``frames`` is not a positive multiple of 4; apply then rejects other window
+    lengths with a message naming both. Pure and jittable with ``config`` and ``frames`` static.
+    """
+    if frames <= 0 or frames % TEMPORAL_DOWNSAMPLING:
+        raise ValueError(f"prepare: frames must be a positive multiple of {TEMPORAL_DOWNSAMPLING}, got {frames}")
+    prepared = dict(params)
+    length = frames
+    for spec in block_specs(config.in_channels):
+        block = dict(params[spec.name])
+        tcn = dict(block["tcn1"])
+        for name, stride in (("shift_in", 1), ("shift_out", spec.stride)):
+            positions = tcn[name]
+            plan = shift.temporal_plan(positions["xpos"], positions["ypos"], num_joints=config.num_joints,
+                                       frames=length, stride=stride, dtype=positions["ypos"].dtype)
+            tcn[name] = {**positions, "plan": plan}
+        length //= spec.stride
+        block["tcn1"] = tcn
+        prepared[spec.name] = block
+    return prepared
 
 
 def activations(

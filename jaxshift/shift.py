@@ -9,11 +9,14 @@ shift a copy of contiguous rows and lets XLA fuse batch norm around it without t
 * :func:`temporal_shift` - the adaptive temporal shift: per-channel learnable positions, bilinear
   sampling at ``(t*stride + ypos (+0.5 if strided), v + xpos)``, zero padding, floor semantics.
   The frame pass is one batched matmul per shift with a per-channel interpolation matrix; the joint
-  pass selects static neighbours when every |xpos| < 1 and reads per-channel windows otherwise
-  (a ``lax.cond`` on the values: both exact, see docs/performance.md). Its VJP is the exact adjoint
-  (matmuls, pads, slices; no scatter), and the position gradient either by the
+  pass is two row gathers with per-channel indices (both exact for any position, see
+  docs/performance.md). Its VJP is the exact adjoint (matmuls and row gathers; no scatter), and the
+  position gradient either by the
   original CUDA extension's rule (``gradient="reference"``: ypos gets ``0.01*sign(raw)``, or
   ``1e-4`` where ``raw == 0``; xpos gets 0) or as the true gradient (``gradient="autodiff"``).
+* :func:`temporal_plan` / :func:`apply_temporal_plan` - the same forward split in two: the operands
+  derived from the positions (interpolation matrix, joint rows) built once, e.g. per checkpoint for
+  inference, then applied to every window.
 
 xpos is computed exactly (a second, joint-axis interpolation), so the op reproduces the original
 for any position values, including the op-level fixture's non-trivial xpos. In a model trained with
@@ -23,7 +26,7 @@ the reference rule xpos stays about 1e-8 and the joint-axis pass changes outputs
 from __future__ import annotations
 
 from functools import lru_cache, partial
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -150,65 +153,34 @@ def _taps(window_values: jax.Array, axis: int, length_out: int, stride: int) -> 
     return lax.index_in_dim(paired, 0, axis + 1, keepdims=False), lax.index_in_dim(paired, 1, axis + 1, keepdims=False)
 
 
-def _untaps(grad_low: jax.Array, grad_high: jax.Array, axis: int, stride: int) -> jax.Array:
-    """Adjoint of :func:`_taps`: the gradient of the read window (static pads/reshapes, no scatter)."""
-    if stride == 1:
-        pad_low = [(0, 0)] * grad_low.ndim
-        pad_high = [(0, 0)] * grad_low.ndim
-        pad_low[axis] = (0, 1)
-        pad_high[axis] = (1, 0)
-        return jnp.pad(grad_low, pad_low) + jnp.pad(grad_high, pad_high)
-    paired = jnp.stack([grad_low, grad_high], axis=axis + 1)
-    return paired.reshape(grad_low.shape[:axis] + (2 * grad_low.shape[axis],) + grad_low.shape[axis + 1:])
-
-
-def _unwindows(window_grad: jax.Array, start: jax.Array, axis: int, length_in: int) -> jax.Array:
-    """Adjoint of :func:`_windows`: ``grad_x[c, i] = window_grad[c, i - start[c]]`` (zero outside), a dynamic slice."""
-    pad = [(0, 0)] * window_grad.ndim
-    pad[axis] = (length_in, length_in)
-    padded = jnp.pad(window_grad, pad)
-    inner_axis = axis - 1
-    return jax.vmap(lambda row, s: lax.dynamic_slice_in_dim(row, length_in - s, length_in, axis=inner_axis))(
-        padded, start
-    )
-
-
 def _broadcast_channel(values: jax.Array, ndim: int) -> jax.Array:
     return values.reshape((-1,) + (1,) * (ndim - 1))
 
 
-def _shift_axis(x: jax.Array, position: jax.Array, axis: int, stride: int):
-    """Interpolate ``x`` along ``axis`` at ``t*stride + position[c]``; returns (out, residuals for backward)."""
+def _shift_axis(x: jax.Array, position: jax.Array, axis: int, stride: int) -> jax.Array:
+    """Interpolate ``x`` along ``axis`` at ``t*stride + position[c]`` by per-channel windowed reads."""
     length_in = x.shape[axis]
     length_out = length_in // stride
     window = _window_length(length_out, stride)
     start, fraction = _split_position(position, length_in, window)
     low, high = _taps(_windows(x, start, axis, window), axis, length_out, stride)
     weight = _broadcast_channel(fraction.astype(x.dtype), x.ndim)
-    out = low * (1 - weight) + high * weight
-    return out, (start, weight, low, high)
-
-
-def _shift_axis_backward(grad: jax.Array, residuals, axis: int, stride: int, length_in: int):
-    """Returns (grad_x, per-element d out/d position products summed later)."""
-    start, weight, low, high = residuals
-    window_grad = _untaps(grad * (1 - weight), grad * weight, axis, stride)
-    grad_x = _unwindows(window_grad, start, axis, length_in)
-    position_terms = grad * (high - low)
-    return grad_x, position_terms
+    return low * (1 - weight) + high * weight
 
 
 def _sum_per_channel(values: jax.Array) -> jax.Array:
     return values.reshape(values.shape[0], -1).sum(axis=1)
 
 
+def _effective_ypos(ypos, stride):
+    # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
+    return ypos + 0.5 if stride != 1 else ypos
+
+
 def _forward_windows(x, xpos, ypos, stride):
     """The windowed-read formulation of the whole shift (frames, then joints); the plain-autodiff reference."""
-    # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
-    y_effective = ypos + 0.5 if stride != 1 else ypos
-    frames, _ = _shift_axis(x, y_effective, axis=3, stride=stride)
-    out, _ = _shift_axis(frames, xpos, axis=1, stride=1)
-    return out
+    frames = _shift_axis(x, _effective_ypos(ypos, stride), axis=3, stride=stride)
+    return _shift_axis(frames, xpos, axis=1, stride=1)
 
 
 # --- frame axis: one batched matmul per shift with a per-channel interpolation matrix ----------------
@@ -255,63 +227,115 @@ def _frame_shift_backward(grad: jax.Array, x: jax.Array, matrix: jax.Array, diff
     return grad_x, raw
 
 
-# --- joint axis: static neighbours when every |xpos| < 1, windowed reads otherwise ------------------
+# --- joint axis: two row gathers with per-channel indices ------------------------------------------
 #
-# Trained with the reference rule xpos stays ~1e-8 (it gets no gradient), so floor(xpos) is -1 or 0
-# in every channel and the joint pass is a select between three static slices. Any other xpos takes
-# the general windowed path: the choice is a lax.cond on the actual values, so both are exact.
+# Padding the joint axis by one zero row on each side, channel c's output joint v reads rows
+# v + k_c and v + k_c + 1 (k_c = floor(xpos[c])), clamped into [-1, V]: every clamped index lands on
+# a zero row, which is exactly the zero padding, so this is exact for any xpos. Rows are B*T floats
+# long and contiguous in the (C, V, B, T) layout, so the gather is a row copy; its adjoint is the
+# same gather with k negated (no scatter).
 
-def _small_joint_positions(xpos: jax.Array) -> jax.Array:
-    return jnp.all((xpos >= -1.0) & (xpos < 1.0))
+def _joint_rows(shift_rows: jax.Array, joints: int, offset: int) -> jax.Array:
+    """(C*V,) rows of the joint-padded ``(C*(V+2), B*T)`` view read by output joint v of channel c:
+    joint ``v + shift_rows[c] + offset``, or a zero pad row when that is outside [0, V)."""
+    channels = shift_rows.shape[0]
+    source = jnp.arange(joints, dtype=jnp.int32)[None, :] + shift_rows[:, None] + offset
+    rows = jnp.arange(channels, dtype=jnp.int32)[:, None] * (joints + 2) + jnp.clip(source, -1, joints) + 1
+    return rows.reshape(-1)
 
 
-def _joint_shift_small(frames: jax.Array, xpos: jax.Array) -> jax.Array:
-    """The joint pass for floor(xpos) in {-1, 0}: the same taps and weights the windowed read gives."""
+def _joint_split(xpos: jax.Array, joints: int) -> tuple[jax.Array, jax.Array]:
+    """(floor(xpos) as int32, fraction); beyond V + 2 every tap reads padding, so clamping is exact."""
+    limited = jnp.clip(xpos, -joints - 2.0, joints + 2.0)
+    low = jnp.floor(limited)
+    return low.astype(jnp.int32), limited - low
+
+
+def _gather_joint_rows(x: jax.Array, rows: jax.Array) -> jax.Array:
+    """``x: (C, V, B, T)`` -> (C, V, B, T): row ``rows[c*V + v]`` of the joint-padded x."""
+    C, V, B, T = x.shape
+    padded = jnp.pad(x, ((0, 0), (1, 1), (0, 0), (0, 0))).reshape(C * (V + 2), B * T)
+    return padded.at[rows].get(mode="promise_in_bounds").reshape(x.shape)
+
+
+def _joint_interpolate(frames: jax.Array, low_rows: jax.Array, high_rows: jax.Array, weight: jax.Array) -> jax.Array:
+    w = _broadcast_channel(weight.astype(frames.dtype), frames.ndim)
+    return _gather_joint_rows(frames, low_rows) * (1 - w) + _gather_joint_rows(frames, high_rows) * w
+
+
+def _joint_shift_backward(frames: jax.Array, xpos: jax.Array, grad: jax.Array, with_position: bool):
+    """(grad_frames, true xpos gradient or None) of the joint pass: row gathers and sums only."""
     joints = frames.shape[1]
-    low_index = jnp.floor(xpos)
-    weight = _broadcast_channel((xpos - low_index).astype(frames.dtype), frames.ndim)
-    padded = jnp.pad(frames, ((0, 0), (1, 1), (0, 0), (0, 0)))
-    previous, following = padded[:, :joints], padded[:, 2:]
-    at_zero = _broadcast_channel(low_index == 0, frames.ndim)
-    low = jnp.where(at_zero, frames, previous)
-    high = jnp.where(at_zero, following, frames)
-    return low * (1 - weight) + high * weight
+    shift_rows, fraction = _joint_split(xpos, joints)
+    w = _broadcast_channel(fraction.astype(frames.dtype), frames.ndim)
+    # Joint u took low's weight from output v = u - k and high's from v = u - k - 1.
+    grad_frames = (_gather_joint_rows(grad * (1 - w), _joint_rows(-shift_rows, joints, 0))
+                   + _gather_joint_rows(grad * w, _joint_rows(-shift_rows, joints, -1)))
+    if not with_position:
+        return grad_frames, None
+    low = _gather_joint_rows(frames, _joint_rows(shift_rows, joints, 0))
+    high = _gather_joint_rows(frames, _joint_rows(shift_rows, joints, 1))
+    return grad_frames, _sum_per_channel(grad * (high - low))
 
 
-def _joint_shift_general(frames: jax.Array, xpos: jax.Array) -> jax.Array:
-    return _shift_axis(frames, xpos, axis=1, stride=1)[0]
+# --- the plan: everything one shift needs beyond x, derived from its positions ---------------------
+
+class TemporalPlan(NamedTuple):
+    """The position-derived operands of one temporal shift (a pytree of arrays).
+
+    frame_matrix: ``(C, T_in, T_out)`` interpolation matrix of the frame pass; joint_low_rows,
+    joint_high_rows: ``(C*V,)`` int32 rows of the joint pass; joint_weight: ``(C,)`` its fraction.
+    Built once per checkpoint by :func:`temporal_plan` for inference (``jaxshift.model.prepare``);
+    :func:`temporal_shift` builds the same plan inside every call.
+    """
+
+    frame_matrix: jax.Array
+    joint_low_rows: jax.Array
+    joint_high_rows: jax.Array
+    joint_weight: jax.Array
 
 
-def _joint_shift(frames: jax.Array, xpos: jax.Array) -> jax.Array:
-    return lax.cond(_small_joint_positions(xpos), _joint_shift_small, _joint_shift_general, frames, xpos)
+def _plan(xpos, ypos, num_joints: int, length_in: int, stride: int, dtype) -> tuple[TemporalPlan, jax.Array]:
+    matrix, difference = _frame_matrices(_effective_ypos(ypos, stride), length_in, stride, dtype)
+    shift_rows, fraction = _joint_split(xpos, num_joints)
+    plan = TemporalPlan(matrix, _joint_rows(shift_rows, num_joints, 0), _joint_rows(shift_rows, num_joints, 1),
+                        fraction.astype(dtype))
+    return plan, difference
 
 
-def _joint_shift_general_backward(frames, xpos, grad):
-    _, residuals = _shift_axis(frames, xpos, axis=1, stride=1)
-    grad_frames, terms = _shift_axis_backward(grad, residuals, axis=1, stride=1, length_in=frames.shape[1])
-    return grad_frames, _sum_per_channel(terms)
+def temporal_plan(
+    xpos: jax.Array, ypos: jax.Array, *, num_joints: int, frames: int, stride: int = 1, dtype=jnp.float32
+) -> TemporalPlan:
+    """The plan of one temporal shift with positions ``xpos, ypos: (C,)`` for inputs of ``frames`` frames."""
+    _check_shift_arguments(xpos.shape[0], xpos, ypos, stride, "reference", frames)
+    return _plan(xpos, ypos, num_joints, frames, stride, dtype)[0]
 
 
-def _joint_shift_small_backward(frames, xpos, grad):
-    _, pullback = jax.vjp(_joint_shift_small, frames, xpos)
-    return pullback(grad)
+def apply_temporal_plan(x: jax.Array, plan: TemporalPlan) -> jax.Array:
+    """The forward of :func:`temporal_shift` from a precomputed plan; ``x: (C, V, B, T_in)`` -> (C, V, B, T_out).
 
-
-def _joint_shift_backward(frames: jax.Array, xpos: jax.Array, grad: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(grad_frames, true xpos gradient) of the joint pass; pads, slices and selects only."""
-    return lax.cond(_small_joint_positions(xpos), _joint_shift_small_backward, _joint_shift_general_backward,
-                    frames, xpos, grad)
-
-
-def _effective_ypos(ypos, stride):
-    # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
-    return ypos + 0.5 if stride != 1 else ypos
+    The same operations in the same order as :func:`temporal_shift`: the result is identical for the op
+    alone (inside a larger jit XLA may fuse differently, ~1e-7 relative).
+    Differentiable with respect to x by plain autodiff (the plan's positions are constants here).
+    """
+    if x.ndim != 4:
+        raise ValueError(f"temporal shift expects x: (C, V, B, T), got shape {x.shape}")
+    C, V, B, T = x.shape
+    if plan.frame_matrix.shape[:2] != (C, T) or plan.joint_low_rows.shape != (C * V,):
+        raise ValueError(
+            f"temporal shift plan was built for (C, T_in) = {tuple(plan.frame_matrix.shape[:2])} and "
+            f"C*V = {plan.joint_low_rows.shape[0]}, but x has shape (C, V, B, T) = {x.shape}: prepare the "
+            f"model again for this window length"
+        )
+    frames = _frame_shift(x, plan.frame_matrix)
+    return _joint_interpolate(frames, plan.joint_low_rows, plan.joint_high_rows, plan.joint_weight)
 
 
 def _forward(x, xpos, ypos, stride):
-    matrix, difference = _frame_matrices(_effective_ypos(ypos, stride), x.shape[3], stride, x.dtype)
-    frames = _frame_shift(x, matrix)
-    return _joint_shift(frames, xpos), (x, frames, matrix, difference)
+    plan, difference = _plan(xpos, ypos, x.shape[1], x.shape[3], stride, x.dtype)
+    frames = _frame_shift(x, plan.frame_matrix)
+    out = _joint_interpolate(frames, plan.joint_low_rows, plan.joint_high_rows, plan.joint_weight)
+    return out, (x, frames, plan.frame_matrix, difference)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(3, 4))
@@ -326,10 +350,11 @@ def _temporal_shift_fwd(x, xpos, ypos, stride, gradient):
 
 def _temporal_shift_bwd(stride, gradient, saved, grad):
     (x, frames, matrix, difference), xpos, ypos = saved
-    grad_frames, raw_x = _joint_shift_backward(frames, xpos, grad)
+    autodiff = gradient == "autodiff"
+    grad_frames, raw_x = _joint_shift_backward(frames, xpos, grad, with_position=autodiff)
     grad_x, raw_y = _frame_shift_backward(grad_frames, x, matrix, difference)
     raw_y = raw_y.astype(ypos.dtype)
-    if gradient == "autodiff":
+    if autodiff:
         return grad_x, raw_x.astype(xpos.dtype), raw_y
     # Reference rule (the CUDA extension): raw = batch mean of the true gradient; only its sign
     # survives, with a tiny positive step where the channel's gradient is exactly zero.
@@ -339,6 +364,17 @@ def _temporal_shift_bwd(stride, gradient, saved, grad):
 
 
 _temporal_shift.defvjp(_temporal_shift_fwd, _temporal_shift_bwd)
+
+
+def _check_shift_arguments(channels: int, xpos, ypos, stride: int, gradient: str, frames: int) -> None:
+    if xpos.shape != (channels,) or ypos.shape != (channels,):
+        raise ValueError(f"xpos {xpos.shape} and ypos {ypos.shape} must both be ({channels},) for {channels} channels")
+    if stride not in (1, 2):
+        raise ValueError(f"temporal shift stride must be 1 or 2 (the original implements only these), got {stride}")
+    if gradient not in SHIFT_GRADIENTS:
+        raise ValueError(f"shift gradient must be one of {SHIFT_GRADIENTS}, got {gradient!r}")
+    if frames < stride:
+        raise ValueError(f"temporal shift with stride {stride} needs at least {stride} frames, got {frames}")
 
 
 def temporal_shift(
@@ -357,15 +393,7 @@ def temporal_shift(
     """
     if x.ndim != 4:
         raise ValueError(f"temporal_shift expects x: (C, V, B, T), got shape {x.shape}")
-    channels = x.shape[0]
-    if xpos.shape != (channels,) or ypos.shape != (channels,):
-        raise ValueError(f"xpos {xpos.shape} and ypos {ypos.shape} must both be ({channels},) for x {x.shape}")
-    if stride not in (1, 2):
-        raise ValueError(f"temporal shift stride must be 1 or 2 (the original implements only these), got {stride}")
-    if gradient not in SHIFT_GRADIENTS:
-        raise ValueError(f"shift gradient must be one of {SHIFT_GRADIENTS}, got {gradient!r}")
-    if x.shape[3] < stride:
-        raise ValueError(f"temporal shift with stride {stride} needs at least {stride} frames, got {x.shape[3]}")
+    _check_shift_arguments(x.shape[0], xpos, ypos, stride, gradient, x.shape[3])
     return _temporal_shift(x, xpos, ypos, stride, gradient)
 
 

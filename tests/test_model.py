@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from jaxshift import model
+from jaxshift import model, shift
 from jaxshift.config import ConfigError, build
 from jaxshift.skeleton import LAYOUTS
 from jaxshift.tree import flatten, unflatten
@@ -221,3 +221,26 @@ def test_autodiff_mode_gives_the_true_position_gradients() -> None:
     for name in expected.files:
         scale = np.abs(expected[name]).max()
         assert np.abs(flat[name] - expected[name]).max() <= 1e-8 * scale, name
+
+
+def test_prepared_parameters_give_identical_eval_logits_and_refuse_training() -> None:
+    params, state = small_model()
+    rng = np.random.default_rng(3)
+    flat = flatten(params)
+    for name in flat:
+        if name.endswith("pos"):
+            flat[name] = jnp.asarray(rng.uniform(-3.0, 3.0, flat[name].shape), jnp.float32)
+    params = unflatten(flat)
+    x = jnp.asarray(rng.normal(size=(2, 2, 8, 4, 3)), jnp.float32)
+    prepared = model.prepare(SMALL, params, frames=8)
+    assert isinstance(prepared["l5"]["tcn1"]["shift_out"]["plan"], shift.TemporalPlan)
+    assert prepared["l5"]["tcn1"]["shift_out"]["plan"].frame_matrix.shape == (128, 8, 4)
+    forward = jax.jit(lambda p, x: model.apply(SMALL, p, state, x, train=False)[0])
+    # The same operations; XLA may fuse them differently when the plans are inputs (~1e-7 relative).
+    np.testing.assert_allclose(np.asarray(forward(prepared, x)), np.asarray(forward(params, x)), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="for inference only"):
+        model.apply(SMALL, prepared, state, x, train=True)
+    with pytest.raises(ValueError, match="prepare the model again"):
+        model.apply(SMALL, prepared, state, x[:, :, :4], train=False)
+    with pytest.raises(ValueError, match="multiple of 4, got 6"):
+        model.prepare(SMALL, params, frames=6)

@@ -1,8 +1,8 @@
 """The fast formulations of the performance work equal the reference ones (issue 7).
 
-* The temporal shift's interpolation-matrix frame pass and its static-neighbour joint pass (taken
-  when every |xpos| < 1) against the windowed-read formulation ``temporal_shift_plain``, forward and
-  every gradient, for positions inside and outside the fast path's range.
+* The temporal shift's interpolation-matrix frame pass and its row-gather joint pass against the
+  windowed-read formulation ``temporal_shift_plain``, forward and every gradient, for trained-like,
+  fractional and far out-of-range positions.
 * The benchmark's FLOP count reproduces the model cost quoted in issue 7.
 """
 
@@ -31,7 +31,7 @@ def _vjps(stride: int):
 
 
 @pytest.mark.parametrize("stride", [1, 2])
-@pytest.mark.parametrize("xpos_scale", [1e-8, 0.9, 3.0])  # trained-like, fast path's edge, general path
+@pytest.mark.parametrize("xpos_scale", [1e-8, 0.9, 3.0, 40.0])  # trained-like, fractional, beyond neighbours, outside
 def test_fast_temporal_shift_equals_the_windowed_formulation(stride: int, xpos_scale: float) -> None:
     rng = np.random.default_rng(stride)
     channels, joints, batch, frames = 8, 5, 3, 12
@@ -47,8 +47,8 @@ def test_fast_temporal_shift_equals_the_windowed_formulation(stride: int, xpos_s
         np.testing.assert_allclose(np.asarray(value), np.asarray(reference), rtol=1e-5, atol=1e-5, err_msg=what)
 
 
-def test_fast_path_edge_positions_are_exact() -> None:
-    """xpos exactly -1 (floor -1, weight 0) and just below 1 stay on the fast path with the windowed result."""
+def test_joint_pass_edge_positions_are_exact() -> None:
+    """xpos exactly -1 (floor -1, weight 0), just below 1, 0 and -1e-8 give the windowed result."""
     rng = np.random.default_rng(0)
     x = jnp.asarray(rng.normal(size=(4, 6, 2, 8)), jnp.float32)
     xpos = jnp.asarray([-1.0, np.nextafter(np.float32(1.0), np.float32(0.0)), 0.0, -1e-8], jnp.float32)

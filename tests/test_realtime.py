@@ -1,0 +1,142 @@
+"""The live ensemble decider: same scores as the model, same cases and weights as the batch fusion,
+placement over devices, input errors; and the request for several CPU devices."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxshift import cpu_devices, fusion, model, realtime
+from test_fusion import CLASSES, REST, _hand_rule_world
+
+FRAMES = 8
+JOINTS = {"body": 5, "left": 4, "right": 4}
+
+
+def _trained_like(params: dict, seed: int) -> dict:
+    """Shift positions as trained networks have them: ypos over +-3 frames, xpos tiny or not."""
+    rng = np.random.default_rng(seed)
+
+    def spread(block: dict) -> dict:
+        out = {}
+        for name, value in block.items():
+            if isinstance(value, dict):
+                out[name] = spread(value)
+            elif name == "ypos":
+                out[name] = jnp.asarray(rng.uniform(-3.0, 3.0, value.shape), jnp.float32)
+            elif name == "xpos":
+                out[name] = jnp.asarray(rng.uniform(-1.5, 1.5, value.shape), jnp.float32)
+            else:
+                out[name] = value
+        return out
+
+    return spread(params)
+
+
+@lru_cache(maxsize=None)
+def _networks() -> dict[str, realtime.Network]:
+    networks = {}
+    for seed, (name, joints) in enumerate(JOINTS.items()):
+        config = model.ModelConfig(num_classes=len(CLASSES), num_joints=joints)
+        params, state = model.init(jax.random.PRNGKey(seed), config)
+        networks[name] = realtime.Network(config, _trained_like(params, seed), state)
+    return networks
+
+
+@lru_cache(maxsize=None)
+def _decider() -> realtime.EnsembleDecider:
+    return realtime.EnsembleDecider(_networks(), frames=FRAMES, class_names=CLASSES)
+
+
+def _windows(seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {name: rng.normal(size=(FRAMES, joints, 3)).astype(np.float32) for name, joints in JOINTS.items()}
+
+
+def test_decider_scores_equal_the_eval_forward() -> None:
+    decider = _decider()
+    windows = _windows(0)
+    got = decider.scores(windows)
+    for name, network in _networks().items():
+        logits, _ = model.apply(network.config, network.params, network.state, jnp.asarray(windows[name])[None, None],
+                                train=False)
+        want = np.asarray(jax.nn.softmax(logits[0]))
+        np.testing.assert_allclose(got[name], want, rtol=1e-5, atol=1e-6, err_msg=name)
+
+
+def test_decision_applies_algorithm1_like_the_batch_fusion() -> None:
+    decider = _decider()
+    windows = _windows(1)
+    both = decider(windows)
+    assert both.case.startswith("both_valid/") and set(both.scores) == {"body", "left", "right"}
+    only_left = decider(windows, right_valid=False)
+    assert only_left.case.startswith("left_valid/") and set(only_left.scores) == {"body", "left"}
+    neither = decider(windows, left_valid=False, right_valid=False)
+    assert (neither.case, neither.combination) == ("no_hand_valid", "body")
+    np.testing.assert_array_equal(neither.fused, neither.scores["body"])
+    assert neither.class_name == CLASSES[int(np.argmax(neither.scores["body"]))]
+    # Every branch of Algorithm 1, one sample each, against hand_rule_fuse.
+    body, left, right, expected = _hand_rule_world()
+    batch = fusion.hand_rule_fuse(fusion.hand_rule_cases(body, left, right, no_hand_valid="body"))
+    for sample_id, want in zip(batch.sample_ids.tolist(), batch.scores):
+        scores = {"body": body.select([sample_id]).scores[0]}
+        for name, hand in (("left", left), ("right", right)):
+            if hand.contains(np.array([sample_id]))[0]:
+                scores[name] = hand.select([sample_id]).scores[0]
+        decision = realtime.decide(scores, class_names=CLASSES, rest=REST)
+        assert decision.case == expected[sample_id]
+        np.testing.assert_allclose(decision.fused, want, rtol=1e-6, atol=1e-7, err_msg=sample_id)
+        assert decision.label == int(np.argmax(want))
+
+
+def test_assign_devices_balances_longest_first() -> None:
+    placement = realtime.assign_devices({"body": 114.0, "left": 91.0, "right": 91.0}, ["cpu0", "cpu1"])
+    assert placement == {"body": "cpu0", "left": "cpu1", "right": "cpu1"}
+    assert realtime.assign_devices({"body": 1.0, "left": 1.0, "right": 1.0}, ["a", "b", "c"]) == {
+        "body": "a", "left": "b", "right": "c"}
+    with pytest.raises(ValueError, match="no devices"):
+        realtime.assign_devices({"body": 1.0}, [])
+
+
+def test_decider_input_errors_name_the_member_and_shape() -> None:
+    decider = _decider()
+    windows = _windows(2)
+    with pytest.raises(ValueError, match=r"window 'left' has shape \(1, 7, 4, 3\); expected \(M, T, V, C\) = \(1, 8, 4, 3\)"):
+        decider({**windows, "left": windows["left"][:7]})
+    with pytest.raises(ValueError, match=r"no window given for \['right'\]"):
+        decider({"body": windows["body"], "left": windows["left"]})
+    networks = _networks()
+    with pytest.raises(ValueError, match="needs networks"):
+        realtime.EnsembleDecider({"body": networks["body"]}, frames=FRAMES, class_names=CLASSES)
+    with pytest.raises(ValueError, match="rest class 'IDLE'"):
+        realtime.EnsembleDecider(networks, frames=FRAMES, class_names=CLASSES, rest_class="IDLE")
+    with pytest.raises(ValueError, match="has 4 classes, but 3 class names"):
+        realtime.EnsembleDecider(networks, frames=FRAMES, class_names=CLASSES[:3])
+    with pytest.raises(ValueError, match="with shape \\(4,\\)"):
+        realtime.decide({"body": np.zeros(3)}, class_names=CLASSES, rest=REST)
+
+
+def test_request_cpu_devices_respects_existing_flags(monkeypatch) -> None:
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
+    assert not cpu_devices.request_cpu_devices(2)
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert not cpu_devices.request_cpu_devices(2)  # jax is imported in this process: too late
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false"
+    with pytest.raises(ValueError, match="count must be >= 1"):
+        cpu_devices.request_cpu_devices(0)
+
+
+def test_request_cpu_devices_before_jax_gives_that_many_devices() -> None:
+    code = ("from jaxshift.cpu_devices import request_cpu_devices; assert request_cpu_devices(2); "
+            "import jax; print(len(jax.devices('cpu')))")
+    env = {key: value for key, value in os.environ.items() if key != "XLA_FLAGS"}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert result.stdout.strip().splitlines()[-1] == "2"
