@@ -109,5 +109,8 @@ def channel_matmul(weight: jax.Array, x: jax.Array) -> jax.Array:
 
 def channel_matmul_transposed(weight: jax.Array, x: jax.Array) -> jax.Array:
     """``x @ weight`` over the channel axis with ``weight: (C, D)`` (Shift_gcn's Linear_weight), ``x: (C, ...)``."""
-    out = lax.dot_general(weight, x.reshape(x.shape[0], -1), (((0,), (0,)), ((), ())))
+    # Written as weight.T @ x: with a traced weight XLA folds the transpose into the dot (the same
+    # op as contracting axis 0), but with a constant one (jaxshift.realtime closes over prepared
+    # parameters) it folds the transpose itself and the dot goes to its faster matmul library.
+    out = jnp.dot(weight.T, x.reshape(x.shape[0], -1))
     return out.reshape((weight.shape[1],) + x.shape[1:])

@@ -221,9 +221,9 @@ def _frame_shift_backward(grad: jax.Array, x: jax.Array, matrix: jax.Array, diff
     C, V, B, T = x.shape
     grad_rows = grad.reshape(C, V * B, grad.shape[3])
     grad_x = _batched_matmul(grad_rows, matrix, (2, 2)).reshape(x.shape)
-    # sum_{vb,t} grad * (x @ D) = sum_{s,t} D * (x^T grad): the (T_in, T_out) product is the cheaper one.
-    correlation = _batched_matmul(x.reshape(C, V * B, T), grad_rows, (1, 1))
-    raw = jnp.sum(correlation * difference, axis=(1, 2))
+    # sum_{vb,t} grad * (x @ D): the product in the forward's form (contracting x's minor axis), which
+    # XLA's CPU matmul library takes; x^T grad (contracting the long V*B axis) ran 1.5-2.4x slower.
+    raw = jnp.sum(grad_rows * _batched_matmul(x.reshape(C, V * B, T), difference, (2, 1)), axis=(1, 2))
     return grad_x, raw
 
 
