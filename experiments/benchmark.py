@@ -13,9 +13,12 @@ Measured in one process, back to back (docs/performance.md):
 * ``ensemble``: one live decision of the body (V=15) + left hand (V=12) + right hand (V=12) networks
   on a 32-frame window at batch 1, through :class:`jaxshift.realtime.EnsembleDecider` (numpy windows
   in; prepared networks with constant-folded parameters, spread over the CPU devices; Algorithm 1
-  on the host). The benchmark asks XLA for one CPU device per core before importing JAX (unless
-  XLA_FLAGS sets a count). ``ensemble-plain`` is the baseline: the three forwards, softmax and a
-  weighted sum in one jitted call with the parameters as arguments, on one device.
+  on the host). It runs in a child process that asks XLA for ``--ensemble-devices`` CPU devices
+  (default: one per core), since the device count must be set before JAX starts and the
+  single-network cases are measured with XLA's default single device (two host devices slowed
+  the V=12 train step by ~10 % here). ``ensemble-plain``, measured in the same child, is the
+  baseline: the three forwards, softmax and a weighted sum in one jitted call with the parameters
+  as arguments, on one device.
 * ``matmul peak``: a 2048^3 float32 ``jnp.dot`` measured before and after the model cases; the
   achieved GFLOP/s of every case is reported as a fraction of the larger of the two.
 
@@ -37,6 +40,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import statistics
 import subprocess
@@ -46,17 +50,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from jaxshift.cpu_devices import request_cpu_devices
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-# One CPU device per core for the live ensemble (its networks run concurrently on different devices);
-# it must be asked for before JAX is imported, and an XLA_FLAGS device count set by the user wins.
-request_cpu_devices(os.cpu_count() or 1)
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from jaxshift import model, optim, realtime, train  # noqa: E402
+from jaxshift import model, optim, realtime, train
 from jaxshift.augment import AugmentConfig
 
 
@@ -374,6 +372,31 @@ def _print(m: Measurement, peak: float) -> None:
           f"[compile {m.compile_s:.1f} s, load {m.load_before[:1]}->{m.load_after[:1]}]", flush=True)
 
 
+def _ensemble_in_child(repeats: int, devices: int) -> list[Measurement]:
+    """The ensemble measurements from a child process with ``devices`` CPU devices."""
+    import tempfile
+
+    if devices < 1:
+        raise SystemExit(f"--ensemble-devices must be >= 1, got {devices}")
+    flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", os.environ.get("XLA_FLAGS", ""))
+    env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip()}
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "ensemble.json"
+        command = [sys.executable, "-m", "experiments.benchmark", "--modes", "ensemble", "--repeats", str(repeats),
+                   "--ensemble-child", str(path)]
+        subprocess.run(command, env=env, check=True)
+        return [Measurement(**row) for row in json.loads(path.read_text())]
+
+
+def main_ensemble_child(args: argparse.Namespace, repeats: int) -> int:
+    """The child of :func:`_ensemble_in_child`: measure the decider and its baseline, write them as JSON."""
+    ensemble = [measure(max(repeats * 10, 20)) for measure in (measure_ensemble, measure_ensemble_plain)]
+    for measurement in ensemble:
+        measurement.extra["devices"] = [str(device) for device in jax.devices()]
+    args.ensemble_child.write_text(json.dumps([asdict(m) for m in ensemble]))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.benchmark", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
@@ -386,6 +409,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cases", nargs="*", default=None,
                         help=f"subset of cases by name (default all: {', '.join(c.name for c in DEFAULT_CASES)})")
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
+    parser.add_argument("--ensemble-devices", type=int, default=os.cpu_count() or 1,
+                        help="CPU devices the ensemble's child process asks XLA for (default: one per core)")
+    parser.add_argument("--ensemble-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 10)
     if repeats < 1 or (args.batch_sizes and min(args.batch_sizes) < 1):
@@ -405,6 +431,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         cases = list(DEFAULT_CASES)
 
+    if args.ensemble_child is not None:
+        return main_ensemble_child(args, repeats)
     peaks = [matmul_peak_gflops()]
     print(f"matmul peak {peaks[0]:.1f} GFLOP/s (2048^3 float32), load {_load()}", flush=True)
     measurements: list[Measurement] = []
@@ -418,8 +446,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 measurements.append(measure_eval(case, batch_size, repeats))
                 _print(measurements[-1], peaks[0])
     if "ensemble" in args.modes:
-        for measure in (measure_ensemble, measure_ensemble_plain):
-            measurements.append(measure(max(repeats * 10, 20)))
+        for measurement in _ensemble_in_child(repeats, args.ensemble_devices):
+            measurements.append(measurement)
             _print(measurements[-1], peaks[0])
     peaks.append(matmul_peak_gflops())
     print(f"matmul peak {peaks[1]:.1f} GFLOP/s at the end, load {_load()}", flush=True)
