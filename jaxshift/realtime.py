@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import model
+from jaxshift import checkpoint, model
 from jaxshift.fusion import (
     CASES,
     COMBINATIONS,
@@ -46,13 +47,28 @@ from jaxshift.fusion import (
 MEMBERS: tuple[str, ...] = ("body", "left", "right")
 
 
+# The joint layout each member's network must have been trained on (checked when known).
+MEMBER_LAYOUTS: dict[str, str] = {"body": "body", "left": "left_hand", "right": "right_hand"}
+
+
 @dataclass(frozen=True, eq=False)
 class Network:
-    """One trained network: its config, parameters and batch-norm state (as from a checkpoint)."""
+    """One trained network: its config, parameters and batch-norm state; ``class_names`` and
+    ``layout`` when known (a checkpoint records both), so the decider can check the ensemble."""
 
     config: model.ModelConfig
     params: Any
     state: Any
+    class_names: tuple[str, ...] | None = None
+    layout: str | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Network":
+        """A network from a jaxshift checkpoint (e.g. a fine-tuning run's ``best.ckpt``)."""
+        ckpt = checkpoint.load(path)
+        names = ckpt.meta.get("class_names")
+        return cls(checkpoint.model_config(ckpt), ckpt.params, ckpt.state,
+                   tuple(names) if names is not None else None, ckpt.meta.get("layout"))
 
 
 @dataclass(frozen=True)
@@ -105,8 +121,9 @@ def _compiled_group(networks: Mapping[str, Network], frames: int, device: Any) -
 class EnsembleDecider:
     """Compiled, device-placed body/left/right networks for batch-1 decisions on ``frames``-frame windows.
 
-    networks: ``{"body": Network, "left": Network, "right": Network}``; all must have the same number
-    of classes, and ``class_names`` (K names) must contain ``rest_class``. weights: the per-combination
+    networks: ``{"body": Network, "left": Network, "right": Network}``, trained on the same classes
+    (and on the body / left_hand / right_hand layouts, where they record it); ``class_names`` (K names,
+    default: the body network's) must contain ``rest_class``. weights: the per-combination
     fusion weights (default: the thesis's). devices: where to run (default: every CPU device JAX
     exposes). Compiles every network at construction (``compile_seconds``), so the first decision is
     as fast as the others.
@@ -117,18 +134,28 @@ class EnsembleDecider:
         networks: Mapping[str, Network],
         *,
         frames: int,
-        class_names: Sequence[str],
+        class_names: Sequence[str] | None = None,
         rest_class: str = "REST",
         weights: HandRuleWeights = HandRuleWeights(),
         devices: Sequence[Any] | None = None,
     ) -> None:
         if sorted(networks) != sorted(MEMBERS):
             raise ValueError(f"EnsembleDecider needs networks {list(MEMBERS)}, got {sorted(networks)}")
+        if class_names is None:
+            class_names = networks["body"].class_names
+            if class_names is None:
+                raise ValueError("class_names not given and the body network does not record them")
         class_names = tuple(class_names)
         for name, network in networks.items():
             if network.config.num_classes != len(class_names):
                 raise ValueError(f"network '{name}' has {network.config.num_classes} classes, but "
                                  f"{len(class_names)} class names were given")
+            if network.class_names is not None and tuple(network.class_names) != class_names:
+                raise ValueError(f"network '{name}' was trained on classes {list(network.class_names)}, "
+                                 f"not {list(class_names)}")
+            if network.layout is not None and network.layout != MEMBER_LAYOUTS[name]:
+                raise ValueError(f"network '{name}' was trained on layout '{network.layout}'; the '{name}' "
+                                 f"member needs '{MEMBER_LAYOUTS[name]}'")
         if rest_class not in class_names:
             raise ValueError(f"rest class {rest_class!r} is not among the class names {list(class_names)}")
         self.frames = frames

@@ -140,3 +140,29 @@ def test_request_cpu_devices_before_jax_gives_that_many_devices() -> None:
     env = {key: value for key, value in os.environ.items() if key != "XLA_FLAGS"}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert result.stdout.strip().splitlines()[-1] == "2"
+
+
+def test_networks_load_from_checkpoints_and_mismatches_are_refused(tmp_path) -> None:
+    from jaxshift import checkpoint
+
+    networks = _networks()
+    paths = {}
+    for name, network in networks.items():
+        layout = realtime.MEMBER_LAYOUTS[name]
+        meta = {"model_config": {"num_classes": 4, "num_joints": JOINTS[name], "num_persons": 1, "in_channels": 3,
+                                 "shift_gradient": "reference"},
+                "class_names": list(CLASSES), "layout": layout}
+        paths[name] = checkpoint.save(tmp_path / f"{name}.ckpt", params=network.params, state=network.state, meta=meta)
+    loaded = {name: realtime.Network.load(path) for name, path in paths.items()}
+    assert loaded["left"].class_names == CLASSES and loaded["left"].layout == "left_hand"
+    assert loaded["body"].config == networks["body"].config
+    swapped = {**loaded, "left": loaded["right"], "right": loaded["left"]}
+    with pytest.raises(ValueError, match="network 'left' was trained on layout 'right_hand'"):
+        realtime.EnsembleDecider(swapped, frames=FRAMES)
+    renamed = {**loaded, "right": realtime.Network(loaded["right"].config, loaded["right"].params,
+                                                   loaded["right"].state, ("A", "B", "C", "REST"), "right_hand")}
+    with pytest.raises(ValueError, match=r"network 'right' was trained on classes \['A', 'B', 'C', 'REST'\]"):
+        realtime.EnsembleDecider(renamed, frames=FRAMES)
+    unnamed = {name: realtime.Network(n.config, n.params, n.state) for name, n in loaded.items()}
+    with pytest.raises(ValueError, match="class_names not given"):
+        realtime.EnsembleDecider(unnamed, frames=FRAMES)
