@@ -14,14 +14,14 @@ decider, once at construction:
 * spreads the networks over the CPU devices JAX exposes (largest first onto the least loaded
   device) and compiles one program per device (eval forwards + softmax) with the prepared
   parameters closed over, so XLA treats them as constants (folded batch norm, no per-call argument
-  handling); the devices run their programs concurrently. JAX exposes one CPU device unless asked for more before it is
-  imported: see :func:`jaxshift.cpu_devices.request_cpu_devices` or set
+  handling); the devices run their programs concurrently. JAX exposes one CPU device unless asked
+  for more before it is imported: see :func:`jaxshift.cpu_devices.request_cpu_devices` or set
   ``XLA_FLAGS=--xla_force_host_platform_device_count=2``.
 
 A call runs all three networks (so its latency does not depend on which hands are valid), then
 applies Algorithm 1 of the thesis (:func:`jaxshift.fusion.algorithm1_cases`) to the three score
-vectors on the host. Logits equal :func:`jaxshift.model.apply` in eval mode up to float rounding
-(XLA folds the constant batch norm differently): tests hold them to 1e-5.
+vectors on the host. The scores equal the softmax of :func:`jaxshift.model.apply` in eval mode up to
+float rounding (XLA folds the constant batch norm differently): tests hold them to 1e-5.
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ class EnsembleDecider:
         # One program per device (fewer dispatches than one per network); devices run concurrently.
         self._groups: list[tuple[tuple[str, ...], Callable]] = []
         for device in dict.fromkeys(self.placement.values()):
-            names = tuple(name for name in MEMBERS if self.placement[name] is device)
+            names = tuple(name for name in MEMBERS if self.placement[name] == device)
             self._groups.append((names, _compiled_group({n: networks[n] for n in names}, frames, device)))
         start = time.perf_counter()
         jax.block_until_ready(self._run({name: self._blank(name) for name in MEMBERS}))
