@@ -45,6 +45,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -374,10 +375,6 @@ def _print(m: Measurement, peak: float) -> None:
 
 def _ensemble_in_child(repeats: int, devices: int) -> list[Measurement]:
     """The ensemble measurements from a child process with ``devices`` CPU devices."""
-    import tempfile
-
-    if devices < 1:
-        raise SystemExit(f"--ensemble-devices must be >= 1, got {devices}")
     flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", os.environ.get("XLA_FLAGS", ""))
     env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip()}
     with tempfile.TemporaryDirectory() as folder:
@@ -414,8 +411,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--ensemble-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 10)
-    if repeats < 1 or (args.batch_sizes and min(args.batch_sizes) < 1):
-        parser.error("--repeats and --batch-sizes must be >= 1")
+    if repeats < 1 or (args.batch_sizes and min(args.batch_sizes) < 1) or args.ensemble_devices < 1:
+        parser.error("--repeats, --batch-sizes and --ensemble-devices must be >= 1")
     if args.batch_sizes:
         eval_batches = train_batches = list(args.batch_sizes)
     elif args.quick:
