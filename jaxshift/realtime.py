@@ -171,13 +171,12 @@ class EnsembleDecider:
         for device in dict.fromkeys(self.placement.values()):
             names = tuple(name for name in MEMBERS if self.placement[name] == device)
             self._groups.append((names, _compiled_group({n: networks[n] for n in names}, frames, device)))
+        # Zero windows stand in for invalid hands (and compile every program once, here).
+        self._blanks = {name: np.zeros((1, n.config.num_persons, frames, n.config.num_joints, n.config.in_channels),
+                                       np.float32) for name, n in self.networks.items()}
         start = time.perf_counter()
-        jax.block_until_ready(self._run({name: self._blank(name) for name in MEMBERS}))
+        jax.block_until_ready(self._run(self._blanks))
         self.compile_seconds = time.perf_counter() - start
-
-    def _blank(self, name: str) -> np.ndarray:
-        config = self.networks[name].config
-        return np.zeros((1, config.num_persons, self.frames, config.num_joints, config.in_channels), np.float32)
 
     def _window(self, name: str, window: Any) -> np.ndarray:
         config = self.networks[name].config
@@ -202,7 +201,7 @@ class EnsembleDecider:
         missing = [name for name in MEMBERS if valid[name] and name not in windows]
         if missing:
             raise ValueError(f"no window given for {missing} (windows for: {sorted(windows)})")
-        arrays = {name: self._window(name, windows[name]) if valid[name] else self._blank(name)
+        arrays = {name: self._window(name, windows[name]) if valid[name] else self._blanks[name]
                   for name in MEMBERS}
         return {name: np.asarray(value) for name, value in self._run(arrays).items() if valid[name]}
 

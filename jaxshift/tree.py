@@ -7,7 +7,7 @@ paths are the original PyTorch state_dict names (``params["l1"]["gcn1"]["Linear_
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 Tree = dict[str, Any]
 
@@ -50,16 +50,3 @@ def unflatten(flat: Mapping[str, Any]) -> Tree:
             raise ValueError(f"'{name}' is both a leaf and a node (or is given twice)")
         node[parts[-1]] = value
     return tree
-
-
-def map_with_name(function: Callable[[str, Any], Any], tree: Mapping[str, Any]) -> Tree:
-    """Apply ``function(name, leaf)`` to every leaf, keeping the structure (e.g. per-name weight decay)."""
-    return unflatten({name: function(name, leaf) for name, leaf in flatten(tree).items()})
-
-
-def select(tree: Mapping[str, Any], top_level_keys: tuple[str, ...] | list[str]) -> Tree:
-    """The sub-tree holding only the given top-level keys (e.g. blocks to freeze); unknown keys are an error."""
-    missing = [key for key in top_level_keys if key not in tree]
-    if missing:
-        raise KeyError(f"tree has no top-level key(s) {missing}; it has {list(tree)}")
-    return {key: tree[key] for key in top_level_keys}
