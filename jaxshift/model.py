@@ -320,7 +320,9 @@ def _block(
     x: jax.Array,
     train: bool,
     captured: dict[str, jax.Array] | None,
+    one: jax.Array | None = None,
 ) -> tuple[jax.Array, State]:
+    """One block; with ``one`` (:func:`_materialisation_one`, eval only) its output is materialised."""
     new_state: State = {}
     g, new_state["gcn1"] = _gcn(config, spec, params["gcn1"], state["gcn1"], x, train)
     if captured is not None:
@@ -336,7 +338,16 @@ def _block(
         r, bn_state = nn.batch_norm(r, params["residual"]["bn"], state["residual"]["bn"], nn.channel_layout(), train=train)
         new_state["residual"] = {"bn": bn_state}
         y = y + r
-    return jax.nn.relu(y), new_state
+    y = jax.nn.relu(y)
+    return (y if one is None else nn.materialise(y, one)), new_state
+
+
+def _materialisation_one(params: Params, train: bool) -> jax.Array | None:
+    """In eval mode, the runtime 1 that materialises each block's output (:func:`jaxshift.nn.materialise`;
+    8-39 % less time per eval batch at batch 16-64 here, docs/performance.md, item 15); None in
+    training, where it gained at most a few per cent. Anchored on a parameter, so that with constant
+    parameters (the live decider, which measured no gain from it at batch 1) it folds away."""
+    return None if train else nn.runtime_one(params["data_bn"]["weight"])
 
 
 def check_input(config: ModelConfig, x: jax.Array) -> None:
@@ -390,8 +401,9 @@ def _network(
     h, new_state["data_bn"] = _stem(config, params, state, x, train)
     if captured is not None:
         captured["l1_in"] = _to_original_layout(h)
+    one = _materialisation_one(params, train)
     for spec in block_specs(config.in_channels):
-        h, new_state[spec.name] = _block(config, spec, params[spec.name], state[spec.name], h, train, captured)
+        h, new_state[spec.name] = _block(config, spec, params[spec.name], state[spec.name], h, train, captured, one)
         if captured is not None:
             captured[spec.name] = _to_original_layout(h)
     pooled, logits = _classify(config, params, h)
@@ -414,8 +426,9 @@ def apply_head(config: ModelConfig, params: Params, state: State, x: jax.Array, 
     up to float rounding."""
     _check_split(blocks)
     h, _ = _stem(config, params, state, x, False)
+    one = _materialisation_one(params, False)
     for spec in block_specs(config.in_channels)[:blocks]:
-        h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None)
+        h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None, one)
     return h
 
 
@@ -423,8 +436,9 @@ def apply_tail(config: ModelConfig, params: Params, state: State, h: jax.Array, 
     """Eval mode, the rest of :func:`apply_head`: blocks ``blocks + 1`` to 10, pooling and fc on
     ``h: (C', V, N*M, T')`` -> logits ``(N, K)``."""
     _check_split(blocks)
+    one = _materialisation_one(params, False)
     for spec in block_specs(config.in_channels)[blocks:]:
-        h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None)
+        h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None, one)
     return _classify(config, params, h)[1]
 
 

@@ -6,6 +6,9 @@
 * The 1x1 convolutions' library-form matmuls (explicit weight transpose, custom VJP) against plain
   ``jnp.dot`` under autodiff, forward and both gradients.
 * The benchmark's FLOP count reproduces the model cost quoted in issue 7.
+* The eval forward's materialised block outputs: the runtime 1 is exactly 1 for any anchor, the
+  division by it is the identity bit for bit, and XLA keeps it where the parameters are runtime
+  values (one per block) and folds it where they are constants.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import numpy as np
 import pytest
 
 from experiments.benchmark import DEFAULT_CASES, forward_macs
-from jaxshift import nn, shift
+from jaxshift import model, nn, shift
 
 
 @lru_cache(maxsize=None)
@@ -89,3 +92,37 @@ def test_channel_matmuls_equal_plain_dot_with_gradients(transposed: bool) -> Non
     for got, expected in zip(pullback(cotangent), want_pullback(cotangent)):
         assert got.shape == expected.shape
         np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_runtime_one_is_exactly_one_for_every_anchor() -> None:
+    anchors = jnp.asarray([0.0, -0.0, 1.5, -3e38, 1e-42, np.inf, -np.inf, np.nan], jnp.float32)
+    ones = jax.jit(jax.vmap(lambda a: nn.runtime_one(a[None])))(anchors)
+    assert ones.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(ones), np.ones(anchors.shape, np.float32))
+    assert nn.runtime_one(jnp.zeros((2, 3), jnp.bfloat16)).dtype == jnp.bfloat16
+
+
+def test_materialise_is_the_identity_bit_for_bit() -> None:
+    # No subnormals: XLA's CPU kernels flush them to zero in every op, this one no differently.
+    values = np.asarray([0.0, -0.0, 1.0, -2.5, 1.2e-38, 3e38, np.inf, -np.inf, np.nan], np.float32)
+    values = np.concatenate([values, np.random.default_rng(0).normal(size=55).astype(np.float32)])
+    out = jax.jit(lambda x, anchor: nn.materialise(x, nn.runtime_one(anchor)))(values, jnp.asarray([np.nan]))
+    np.testing.assert_array_equal(np.asarray(out).view(np.int32), values.view(np.int32))
+
+
+def test_eval_forward_divides_once_per_block_only_with_runtime_parameters() -> None:
+    """The division that materialises each block's output survives XLA's simplifier when the
+    parameters are arguments (the eval forward, item 15 of docs/performance.md) and folds away when
+    they are constants (the live decider), so the decider's programs are unchanged by it."""
+    config = model.ModelConfig(num_classes=3, num_joints=3, num_persons=1)
+    params, state = model.init(jax.random.PRNGKey(0), config)
+    x = jnp.zeros((1, 1, 8, 3, 3), jnp.float32)
+
+    def divides(compiled_text: str) -> int:
+        return compiled_text.count(" divide(")
+
+    with_arguments = jax.jit(lambda p, x: model.apply(config, p, state, x, train=False)[0]).lower(params, x)
+    with_constants = jax.jit(lambda x: model.apply(config, params, state, x, train=False)[0]).lower(x)
+    blocks = len(model.block_specs())
+    assert divides(with_arguments.compile().as_text()) - divides(with_constants.compile().as_text()) == blocks
+    assert with_constants.as_text().count("stablehlo.divide") >= blocks  # traced, then folded by XLA
