@@ -342,12 +342,12 @@ def _block(
     return (y if one is None else nn.materialise(y, one)), new_state
 
 
-def _materialisation_one(params: Params, train: bool) -> jax.Array | None:
+def _materialisation_one(anchor: jax.Array, train: bool) -> jax.Array | None:
     """In eval mode, the runtime 1 that materialises each block's output (:func:`jaxshift.nn.materialise`;
-    8-39 % less time per eval batch at batch 16-64 here, docs/performance.md, item 15); None in
-    training, where it gained at most a few per cent. Anchored on a parameter, so that with constant
-    parameters (the live decider, which measured no gain from it at batch 1) it folds away."""
-    return None if train else nn.runtime_one(params["data_bn"]["weight"])
+    docs/performance.md, item 15: 8-39 % less time per eval batch at batch 16-64, and about 12 % less
+    work in the live decider's batch-1 programs), anchored on the input so that XLA cannot fold it even
+    where the parameters are constants; None in training, where it gained at most a few per cent."""
+    return None if train else nn.runtime_one(anchor)
 
 
 def check_input(config: ModelConfig, x: jax.Array) -> None:
@@ -401,7 +401,7 @@ def _network(
     h, new_state["data_bn"] = _stem(config, params, state, x, train)
     if captured is not None:
         captured["l1_in"] = _to_original_layout(h)
-    one = _materialisation_one(params, train)
+    one = _materialisation_one(x, train)
     for spec in block_specs(config.in_channels):
         h, new_state[spec.name] = _block(config, spec, params[spec.name], state[spec.name], h, train, captured, one)
         if captured is not None:
@@ -426,7 +426,7 @@ def apply_head(config: ModelConfig, params: Params, state: State, x: jax.Array, 
     up to float rounding."""
     _check_split(blocks)
     h, _ = _stem(config, params, state, x, False)
-    one = _materialisation_one(params, False)
+    one = _materialisation_one(x, False)
     for spec in block_specs(config.in_channels)[:blocks]:
         h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None, one)
     return h
@@ -436,7 +436,7 @@ def apply_tail(config: ModelConfig, params: Params, state: State, h: jax.Array, 
     """Eval mode, the rest of :func:`apply_head`: blocks ``blocks + 1`` to 10, pooling and fc on
     ``h: (C', V, N*M, T')`` -> logits ``(N, K)``."""
     _check_split(blocks)
-    one = _materialisation_one(params, False)
+    one = _materialisation_one(h, False)
     for spec in block_specs(config.in_channels)[blocks:]:
         h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None, one)
     return _classify(config, params, h)[1]

@@ -161,7 +161,7 @@ def channel_matmul_transposed(weight: jax.Array, x: jax.Array) -> jax.Array:
 
 def runtime_one(anchor: jax.Array) -> jax.Array:
     """A float scalar exactly 1, computed from ``anchor``'s first element so that XLA cannot fold it
-    while ``anchor`` is a runtime value (with ``anchor`` a compile-time constant it folds away, and
+    while ``anchor`` is a runtime value (a compile-time constant anchor folds away, and
     :func:`materialise` with it). 1 for every anchor value, NaN and infinities included."""
     value = lax.stop_gradient(anchor.reshape(-1)[0])
     return jnp.where(jnp.isfinite(value), jnp.sign(jnp.abs(value) + 1), 1).astype(anchor.dtype)

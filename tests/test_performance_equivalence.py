@@ -7,8 +7,7 @@
   ``jnp.dot`` under autodiff, forward and both gradients.
 * The benchmark's FLOP count reproduces the model cost quoted in issue 7.
 * The eval forward's materialised block outputs: the runtime 1 is exactly 1 for any anchor, the
-  division by it is the identity bit for bit, and XLA keeps it where the parameters are runtime
-  values (one per block) and folds it where they are constants.
+  division by it is the identity bit for bit, and XLA keeps one per block in every eval program.
 """
 
 from __future__ import annotations
@@ -110,19 +109,20 @@ def test_materialise_is_the_identity_bit_for_bit() -> None:
     np.testing.assert_array_equal(np.asarray(out).view(np.int32), values.view(np.int32))
 
 
-def test_eval_forward_divides_once_per_block_only_with_runtime_parameters() -> None:
-    """The division that materialises each block's output survives XLA's simplifier when the
-    parameters are arguments (the eval forward, item 15 of docs/performance.md) and folds away when
-    they are constants (the live decider), so the decider's programs are unchanged by it."""
+def test_eval_forward_divides_once_per_block_even_with_constant_parameters() -> None:
+    """The division that materialises each block's output (item 15 of docs/performance.md) is anchored
+    on the input, so XLA keeps it whether the parameters are arguments (the eval forward) or
+    constants (the live decider's programs); nothing else in an eval forward divides."""
     config = model.ModelConfig(num_classes=3, num_joints=3, num_persons=1)
     params, state = model.init(jax.random.PRNGKey(0), config)
     x = jnp.zeros((1, 1, 8, 3, 3), jnp.float32)
 
-    def divides(compiled_text: str) -> int:
-        return compiled_text.count(" divide(")
+    def divides(function, *arguments) -> int:
+        return function.lower(*arguments).compile().as_text().count(" divide(")
 
-    with_arguments = jax.jit(lambda p, x: model.apply(config, p, state, x, train=False)[0]).lower(params, x)
-    with_constants = jax.jit(lambda x: model.apply(config, params, state, x, train=False)[0]).lower(x)
-    blocks = len(model.block_specs())
-    assert divides(with_arguments.compile().as_text()) - divides(with_constants.compile().as_text()) == blocks
-    assert with_constants.as_text().count("stablehlo.divide") >= blocks  # traced, then folded by XLA
+    with_arguments = jax.jit(lambda p, x: model.apply(config, p, state, x, train=False)[0])
+    with_constants = jax.jit(lambda x: model.apply(config, params, state, x, train=False)[0])
+    head = jax.jit(lambda x: model.apply_head(config, params, state, x, blocks=4))
+    assert divides(with_arguments, params, x) == len(model.block_specs())
+    assert divides(with_constants, x) == len(model.block_specs())
+    assert divides(head, x) == 4
