@@ -344,9 +344,9 @@ def _block(
 
 def _materialisation_one(anchor: jax.Array, train: bool) -> jax.Array | None:
     """In eval mode, the runtime 1 that materialises each block's output (:func:`jaxshift.nn.materialise`;
-    docs/performance.md, item 15: 8-39 % less time per eval batch at batch 16-64, and about 12 % less
-    work in the live decider's batch-1 programs), anchored on the input so that XLA cannot fold it even
-    where the parameters are constants; None in training, where it gained at most a few per cent."""
+    docs/performance.md, item 15: 8-39 % less time per eval batch at batch 16-64, 1-3 % at batch 1 in
+    the live decider), anchored on the input so that XLA cannot fold it even where the parameters are
+    constants; None in training, where it gained at most a few per cent."""
     return None if train else nn.runtime_one(anchor)
 
 
