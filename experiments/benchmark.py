@@ -20,10 +20,12 @@ Measured in one process, back to back (docs/performance.md):
   same child, is the baseline: the three forwards, softmax and a weighted sum in one jitted call
   with the parameters as arguments, on one device. ``ensemble-serial`` runs the decider's own
   programs one after another, and ``ensemble-one-core`` (Linux) the same with every thread pinned to
-  one CPU: the work a decision must spread over the cores, and from it the least time a schedule that
-  runs each program on one core at a time could take (the report's last line).
+  one CPU: the work a decision must spread over the cores, and from it an estimate of the least time
+  a schedule that runs each program on one core at a time could take (the report's last line; pinned,
+  the programs also share one core's caches, so the estimate can exceed what a decision takes).
 * ``matmul peak``: a 2048^3 float32 ``jnp.dot`` measured before and after the model cases; the
-  achieved GFLOP/s of every case is reported as a fraction of the larger of the two.
+  achieved GFLOP/s of every case is reported as a fraction of the larger of the two (the progress
+  lines, printed before the second exists, use the first).
 
 FLOPs count the 1x1 convolutions, the gcn linear maps and the classifier, the model's cost as the
 issue states it (:func:`forward_macs`: 91 M multiply-adds per sample at V=12, 114 M at V=15, 297 M
@@ -349,7 +351,8 @@ def threads_pinned(cpus: set[int]) -> Iterator[None]:
 
 def spread_bound_ms(program_ms: Sequence[float], cores: int) -> float:
     """The least time programs of these one-core durations can take together on ``cores`` cores, each
-    program running on one core at a time: their sum spread evenly, or the longest, whichever is more."""
+    program running on one core at a time: their sum spread evenly, or the longest, whichever is more.
+    Only as good as the durations: measured pinned to one core, they can overstate the work."""
     return max(sum(program_ms) / cores, max(program_ms))
 
 
@@ -521,9 +524,14 @@ def ensemble_bound_lines(measurements: Sequence[Measurement]) -> list[str]:
     if "ensemble-serial" in by_mode:
         sentences.append(f"Unpinned, one after another, where XLA's matmul threads may use every core, they took "
                          f"{by_mode['ensemble-serial'].median_ms_per_batch:.2f} ms.")
+    ratio = decision.median_ms_per_batch / bound
     sentences.append(f"Spread evenly over this process's {one_core.extra['cores']} cores, with each program on one "
-                     f"core at a time, that work takes at least {bound:.2f} ms; the decision's median of "
-                     f"{decision.median_ms_per_batch:.2f} ms is {decision.median_ms_per_batch / bound:.2f}x that bound.")
+                     f"core at a time, the one-core times come to {bound:.2f} ms (an estimate of the least a decision "
+                     f"can take, not a strict bound); the decision's median of {decision.median_ms_per_batch:.2f} ms "
+                     f"is {ratio:.2f}x that estimate.")
+    if ratio < 1:
+        sentences.append("Below 1x, the one-core times overstated the work: pinned, the programs share one core's "
+                         "caches and XLA's threads.")
     return ["", " ".join(sentences)]
 
 
@@ -535,7 +543,7 @@ def _print(m: Measurement, peak: float) -> None:
     ratio, _ = original_ratio(m)
     print(f"{m.case:>10} V={m.num_joints:<3} M={m.num_persons} T={m.frames:<3} {m.mode:>8} b{m.batch_size:<3}: "
           f"{m.median_ms_per_batch:8.2f} ms/batch (cpu {m.cpu_ms_per_batch:.1f}) {m.samples_per_s:8.1f} samples/s {m.gflop_per_s:6.1f} GFLOP/s "
-          f"({100 * m.gflop_per_s / peak:.0f} % of peak){f', {ratio:.1f}x original' if ratio else ''} "
+          f"({100 * m.gflop_per_s / peak:.0f} % of the start peak){f', {ratio:.1f}x original' if ratio else ''} "
           f"[{'' if m.mode in SERIAL_MODES else f'compile {m.compile_s:.1f} s, '}load {m.load_before[:1]}->{m.load_after[:1]}, steal {_steal_text(m)}]",
           flush=True)
 
