@@ -102,7 +102,8 @@ def test_serial_programs_are_measured_per_program_and_reported() -> None:
         assert "is 2.00x that estimate." in line and "Unpinned, one after another" in line
         assert "overstated" not in line
         assert f"{one_core.extra['cores']} cores" in line
-        faster = benchmark.Measurement(**{**decision.__dict__, "median_ms_per_batch": 0.5 * one_core.extra["spread_bound_ms"]})
+        faster = benchmark.Measurement(**{**decision.__dict__,
+                                          "median_ms_per_batch": 0.5 * one_core.extra["spread_bound_ms"]})
         line = benchmark.ensemble_bound_lines([faster, *measured])[-1]
         assert "is 0.50x that estimate." in line and "the one-core times overstated the work" in line
     assert benchmark.ensemble_bound_lines(measured) == []  # no decision measured: nothing to compare
