@@ -9,11 +9,13 @@ again and the kernel zeroes them: 58 thousand faults per V=12 step, 478 thousand
 
 :func:`keep_freed_memory` sets glibc's allocator to one arena, no ``mmap`` and no trimming, so big
 buffers come from the heap and are reused from call to call. The price: the process keeps the heap
-it reached at its peak (its RSS does not shrink after a large step), which a training or benchmark
-process reaches again on the next step anyway. That peak can double: when a call's buffers are
-allocated before the previous call's are freed (a race within a millisecond), they take a second
-region of the heap (a V=39 batch-64 training step alone: 3.9 or 6.7 GB with it, 4.0 GB without;
-docs/performance.md, "Not reached"). And XLA compiles about 1.5x slower, its compiler
+it reached at its peak (its RSS does not shrink after a large step), and that heap holds the buffers
+of every call alive at once. A call's buffers are allocated when it is dispatched, so the trainer's
+loop, which dispatches the next step before the last one ends, keeps two or three steps' buffers:
+1.3-2.4x the memory of returning them, for steps 1.24-1.39x faster (docs/performance.md, item 8).
+Even calls made one after another can take a second region, when the next call's buffers are
+allocated before the last call's are freed (a race within a millisecond; "Not reached", Memory).
+And XLA compiles about 1.5x slower, its compiler
 threads now sharing one arena (NTU train step at batch 64: 5.3-6.1 s -> 7.9-9.0 s), a one-off cost
 per shape that a training run earns back within its first tens of steps.
 
