@@ -530,8 +530,8 @@ def ensemble_bound_lines(measurements: Sequence[Measurement]) -> list[str]:
                      f"can take, not a strict bound); the decision's median of {decision.median_ms_per_batch:.2f} ms "
                      f"is {ratio:.2f}x that estimate.")
     if ratio < 1:
-        sentences.append("Below 1x, the one-core times overstated the work: pinned, the programs share one core's "
-                         "caches and XLA's threads.")
+        sentences.append("Below 1x, the one-core times overstated the work; pinned, the programs also share one "
+                         "core's caches and XLA's threads, a likely cause not measured apart.")
     return ["", " ".join(sentences)]
 
 

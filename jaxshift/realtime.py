@@ -201,7 +201,7 @@ def _split_stages(networks: Mapping[str, Network], plan: SplitPlan, frames: int,
     split = networks[plan.split]
     head_label, tail_label = f"{plan.split}[:{plan.blocks}]", f"{plan.split}[{plan.blocks}:]"
     head_params = _prepared(split, frames, device_b)
-    tail_params = _prepared(split, frames, device_a)
+    tail_params = jax.device_put(head_params, device_a)  # the same prepared network, not prepared twice
 
     def head(x: jax.Array) -> tuple[jax.Array]:
         return (model.apply_head(split.config, *head_params, x, blocks=plan.blocks),)
