@@ -22,11 +22,19 @@ Op times are the profiler's per-op spans on the thread that ran each op (an op s
 counts once, at its wall duration). XLA runs independent ops side by side on both cores, so the sum
 can exceed the call's wall time (825 against 673 ms for the NTU train step here); shares are of the
 sum. Writes ``profile.json`` and ``profile.md`` to ``--out``.
+
+``--ablate`` also times the same call with parts of the network replaced by identities: batch norm,
+the temporal shift, the spatial shift, and all three (what is left is the 1x1 convolutions, ReLUs,
+residual adds, pooling, loss and SGD). The variants compute wrong results; their times bound what
+removing a part, or making it free, could save, and the fraction of the peak the call would then
+reach with the full model's FLOPs. The calls are interleaved round by round, so that a drifting host
+affects every variant alike.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gzip
 import json
 import re
@@ -36,7 +44,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import jax
 
@@ -50,6 +58,7 @@ from experiments.benchmark import (
     matmul_peak_gflops,
     train_call,
 )
+from jaxshift import nn, shift, train
 from jaxshift.host_memory import keep_freed_memory
 
 KINDS: tuple[str, ...] = ("matmul", "matmul (batched)", "reduction", "gather", "pad", "elementwise", "other")
@@ -168,6 +177,87 @@ def profile_call(call: Callable[[], object], hlo_text: str, calls: int) -> tuple
     return kinds, rows
 
 
+# ---------------------------------------------------------------------------------------------
+# Ablation: the call with parts of the network replaced by identities
+# ---------------------------------------------------------------------------------------------
+
+def _identity_batch_norm(x, params, state, layout, *, train):
+    return x, state
+
+
+def _identity_temporal_shift(x, xpos, ypos, *, stride=1, gradient="reference"):
+    return x[..., ::stride]  # keeps the shapes: the strided shift halves the frames
+
+
+def _identity_spatial_shift(x, perm):
+    return x
+
+
+# part -> the module attributes the model calls for it, and their stand-ins.
+ABLATED_PARTS: dict[str, tuple[tuple[object, str, Callable], ...]] = {
+    "batch norm": ((nn, "batch_norm", _identity_batch_norm),),
+    "temporal shift": ((shift, "temporal_shift", _identity_temporal_shift),),
+    "spatial shift": ((shift, "spatial_shift", _identity_spatial_shift),),
+}
+ABLATION_VARIANTS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("full model", ()),
+    ("without batch norm", ("batch norm",)),
+    ("without temporal shift", ("temporal shift",)),
+    ("without spatial shift", ("spatial shift",)),
+    ("1x1 convolutions only", ("batch norm", "temporal shift", "spatial shift")),
+)
+
+
+@contextlib.contextmanager
+def replaced(parts: Sequence[str]) -> Iterator[None]:
+    """Within the block, the model runs with ``parts`` (keys of :data:`ABLATED_PARTS`) replaced by
+    identities; a call must be traced (called once) inside it. The trainer's memoised step builder is
+    cleared on entry and exit, so that no step traced with stand-ins outlives the block."""
+    unknown = [part for part in parts if part not in ABLATED_PARTS]
+    if unknown:
+        raise ValueError(f"unknown parts {unknown}; known: {', '.join(ABLATED_PARTS)}")
+    swaps = [swap for part in parts for swap in ABLATED_PARTS[part]]
+    originals = [(module, name, getattr(module, name)) for module, name, _ in swaps]
+    try:
+        for module, name, stand_in in swaps:
+            setattr(module, name, stand_in)
+        train.make_train_step.cache_clear()
+        yield
+    finally:
+        for module, name, original in originals:
+            setattr(module, name, original)
+        train.make_train_step.cache_clear()
+
+
+def ablate(case: Case, mode: str, batch_size: int, rounds: int) -> list[dict]:
+    """Median and best ms per call of every :data:`ABLATION_VARIANTS` entry, interleaved over ``rounds``."""
+    build = train_call if mode == "train" else eval_call
+    calls: dict[str, Callable[[], object]] = {}
+    for variant, parts in ABLATION_VARIANTS:
+        with replaced(parts):
+            call, _ = build(case, batch_size)
+            jax.block_until_ready(call())  # trace and compile with the stand-ins in place
+        jax.block_until_ready(call())
+        calls[variant] = call
+    times: dict[str, list[float]] = {variant: [] for variant in calls}
+    for _ in range(rounds):
+        for variant, call in calls.items():
+            start = time.perf_counter()
+            jax.block_until_ready(call())
+            times[variant].append(1000.0 * (time.perf_counter() - start))
+    return [{"variant": variant, "removed": list(parts), "ms_per_call": sorted(times[variant])[rounds // 2],
+             "best_ms": min(times[variant])} for variant, parts in ABLATION_VARIANTS]
+
+
+def add_ablation(report: dict, rows: list[dict], rounds: int) -> None:
+    """Put :func:`ablate`'s rows into ``report``, each with the fraction of the report's peak it reaches."""
+    for row in rows:
+        row["fraction_of_peak"] = (report["model_gflop_per_call"] / (row["ms_per_call"] / 1000.0)
+                                   / report["matmul_peak_gflops"])
+    report["ablation"] = rows
+    report["ablation_rounds"] = rounds
+
+
 def write_report(report: dict, out: Path) -> tuple[Path, Path]:
     out.mkdir(parents=True, exist_ok=True)
     json_path = out / "profile.json"
@@ -205,6 +295,21 @@ def write_report(report: dict, out: Path) -> tuple[Path, Path]:
     ]
     for row in report["top_ops"]:
         lines.append(f"| {row['op']} | {row['kind']} | `{row['shape']}` | {row['source']} | {row['ms_per_call']:.2f} |")
+    if "ablation" in report:
+        full = report["ablation"][0]["ms_per_call"]
+        lines += [
+            "",
+            f"Ablation ({report['ablation_rounds']} interleaved rounds): the same call with parts replaced by "
+            "identities. The variants compute wrong results; each row bounds what removing the part, or making "
+            "it free, could save. The fraction of the peak uses the full model's FLOPs.",
+            "",
+            "| variant | ms per call (median) | best | saved against the full model | fraction of the peak |",
+            "|---|---|---|---|---|",
+        ]
+        for row in report["ablation"]:
+            saved = round(full - row["ms_per_call"], 1) + 0.0  # + 0.0: no "-0.0"
+            lines.append(f"| {row['variant']} | {row['ms_per_call']:.1f} | {row['best_ms']:.1f} | "
+                         f"{saved:.1f} ms | {100 * row['fraction_of_peak']:.1f} % |")
     md_path = out / "profile.md"
     md_path.write_text("\n".join(lines) + "\n")
     return json_path, md_path
@@ -260,10 +365,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=None, help="override the case's T (a multiple of 4)")
     parser.add_argument("--calls", type=int, default=3, help="traced (and timed) calls (default 3)")
     parser.add_argument("--top", type=int, default=25, help="largest ops listed (default 25)")
+    parser.add_argument("--ablate", action="store_true",
+                        help="also time the call without batch norm, the temporal shift, the spatial shift, and all three")
+    parser.add_argument("--rounds", type=int, default=6, help="interleaved rounds of the ablation (default 6)")
     parser.add_argument("--out", type=Path, default=Path("results/profile"))
     args = parser.parse_args(argv)
-    if args.batch_size < 1 or args.calls < 1 or args.top < 0:
-        parser.error("--batch-size and --calls must be >= 1, --top >= 0")
+    if args.batch_size < 1 or args.calls < 1 or args.top < 0 or args.rounds < 1:
+        parser.error("--batch-size, --calls and --rounds must be >= 1, --top >= 0")
     try:
         case = _case(args.case, args.frames)
     except ValueError as error:
@@ -278,6 +386,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"wall {report['wall_ms_per_call']:.1f} ms, op time {report['op_ms_per_call']:.1f} ms per call; "
           f"{100 * report['achieved_fraction_of_peak']:.1f} % of the {report['matmul_peak_gflops']:.0f} GFLOP/s "
           f"peak; matmuls alone would allow {100 * bound['fraction_of_peak']:.1f} %")
+    if args.ablate:
+        add_ablation(report, ablate(case, args.mode, args.batch_size, args.rounds), args.rounds)
+        for row in report["ablation"]:
+            print(f"{row['variant']:>23}: {row['ms_per_call']:8.1f} ms per call (best {row['best_ms']:.1f}), "
+                  f"{100 * row['fraction_of_peak']:.1f} % of the peak with the full model's FLOPs")
     json_path, md_path = write_report(report, args.out)
     print(f"wrote {json_path} and {md_path}")
     return 0

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 
+import jax
+import numpy as np
 import pytest
 
 from experiments import profile_ops
-from experiments.benchmark import Case
+from experiments.benchmark import Case, eval_call
+from jaxshift import nn, shift, train
 
 HLO = """HloModule jit_example, entry_computation_layout={(f32[4,8]{1,0})->f32[4]{0}}
 
@@ -92,3 +95,45 @@ def test_cli_rejects_unknown_cases_and_frames(capsys) -> None:
     with pytest.raises(SystemExit):
         profile_ops.main(["--case", "hand", "--frames", "10"])
     assert "multiple of 4" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        profile_ops.main(["--case", "hand", "--ablate", "--rounds", "0"])
+    assert "--rounds must be >= 1" in capsys.readouterr().err
+
+
+def test_replaced_parts_take_effect_and_are_restored() -> None:
+    case = Case("hand", 12, 1, 8, 18)
+    full, _ = eval_call(case, 2)
+    logits = np.asarray(full())
+    originals = (nn.batch_norm, shift.temporal_shift, shift.spatial_shift)
+    for part in profile_ops.ABLATED_PARTS:
+        with profile_ops.replaced([part]):
+            ablated, _ = eval_call(case, 2)
+            assert not np.allclose(np.asarray(ablated()), logits), part
+            assert train.make_train_step.cache_info().currsize == 0
+    assert (nn.batch_norm, shift.temporal_shift, shift.spatial_shift) == originals
+    restored, _ = eval_call(case, 2)
+    np.testing.assert_array_equal(np.asarray(restored()), logits)
+    with pytest.raises(RuntimeError, match="inside"):
+        with profile_ops.replaced(["batch norm", "spatial shift"]):
+            raise RuntimeError("raised inside the block")
+    assert (nn.batch_norm, shift.temporal_shift, shift.spatial_shift) == originals
+    with pytest.raises(ValueError, match="unknown parts \\['dropout'\\]"):
+        with profile_ops.replaced(["dropout"]):
+            pass
+
+
+def test_ablation_report_has_every_variant(tmp_path) -> None:
+    case = Case("hand", 12, 1, 8, 18)
+    report = profile_ops.run(case, "eval", batch_size=2, calls=1, top=3)
+    rows = profile_ops.ablate(case, "eval", batch_size=2, rounds=2)
+    profile_ops.add_ablation(report, rows, rounds=2)
+    assert [row["variant"] for row in report["ablation"]] == [name for name, _ in profile_ops.ABLATION_VARIANTS]
+    assert report["ablation"][-1]["removed"] == ["batch norm", "temporal shift", "spatial shift"]
+    for row in report["ablation"]:
+        assert 0 < row["best_ms"] <= row["ms_per_call"]
+        assert row["fraction_of_peak"] == pytest.approx(
+            report["model_gflop_per_call"] / (row["ms_per_call"] / 1000.0) / report["matmul_peak_gflops"])
+    _, md_path = profile_ops.write_report(report, tmp_path)
+    text = md_path.read_text()
+    assert "Ablation (2 interleaved rounds)" in text
+    assert "| 1x1 convolutions only |" in text and "-0.0 ms" not in text
