@@ -65,7 +65,7 @@ import numpy as np
 from jaxshift import model, optim, realtime, train
 from jaxshift.augment import AugmentConfig
 from jaxshift.cpu_devices import process_threads
-from jaxshift.host_memory import keep_freed_memory
+from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 
 @dataclass(frozen=True)
@@ -607,9 +607,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.ensemble_child is not None:
         # The decider's batch-1 programs have no large buffers to keep, and a live-decision process
-        # would not pay keep_freed_memory's slower compiles: measured as such a process runs.
+        # would not pay keep_freed_memory's slower compiles: measured as such a process runs. The
+        # child inherits the parent's environment, huge-page advice included (no measurable effect
+        # on the decision: docs/performance.md, item 16).
         return main_ensemble_child(args, repeats)
-    kept_freed_memory = keep_freed_memory()  # before JAX starts (jaxshift.host_memory)
+    host_memory = configure_host_memory()  # before JAX starts (jaxshift.host_memory)
     peaks = [matmul_peak_gflops()]
     print(f"matmul peak {peaks[0]:.1f} GFLOP/s (2048^3 float32), load {_load()}", flush=True)
     measurements: list[Measurement] = []
@@ -628,11 +630,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             _print(measurements[-1], peaks[0])
     peaks.append(matmul_peak_gflops())
     print(f"matmul peak {peaks[1]:.1f} GFLOP/s at the end, load {_load()}", flush=True)
-    env = {**environment(), "keep_freed_memory": kept_freed_memory}
+    env = {**environment(), "host_memory": host_memory}
     json_path, md_path = write_report(measurements, peaks, env, args.out)
     print(f"wrote {json_path} and {md_path}")
     return 0
 
 
 if __name__ == "__main__":
+    restart_with_huge_pages()
     sys.exit(main())

@@ -15,6 +15,7 @@ import sys
 from typing import Sequence
 
 from experiments.pretrain import run
+from jaxshift.host_memory import restart_with_huge_pages
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -22,4 +23,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    restart_with_huge_pages()
     sys.exit(main())

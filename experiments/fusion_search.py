@@ -27,7 +27,7 @@ from jaxshift import fusion, plots
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
 from jaxshift.fusion import HandRuleWeights
-from jaxshift.host_memory import keep_freed_memory
+from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 
 @dataclass(frozen=True)
@@ -383,7 +383,7 @@ def run(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Any]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    keep_freed_memory()
+    configure_host_memory()
     parser = argparse.ArgumentParser(prog="python -m experiments.fusion_search", description=__doc__.splitlines()[0])
     parser.add_argument("config", type=Path, help="fusion config YAML (see experiments/configs/fusion_*.yaml)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -403,4 +403,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    restart_with_huge_pages()
     raise SystemExit(main())

@@ -20,7 +20,7 @@ from typing import Sequence
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError
 from jaxshift.dataset import DatasetError
-from jaxshift.host_memory import keep_freed_memory
+from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 from jaxshift.train import TrainConfig, TrainingDiverged, TrainingError, cli_config, fit
 
 
@@ -35,7 +35,7 @@ def parser(description: str) -> argparse.ArgumentParser:
 
 
 def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool) -> int:
-    keep_freed_memory()
+    configure_host_memory()
     args = parser(description).parse_args(argv)
     run_dir = args.run_dir or Path("runs") / Path(args.config).stem
     try:
@@ -64,4 +64,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    restart_with_huge_pages()
     sys.exit(main())

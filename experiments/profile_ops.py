@@ -59,7 +59,7 @@ from experiments.benchmark import (
     train_call,
 )
 from jaxshift import nn, shift, train
-from jaxshift.host_memory import keep_freed_memory
+from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 KINDS: tuple[str, ...] = ("matmul", "matmul (batched)", "reduction", "gather", "pad", "elementwise", "other")
 
@@ -357,7 +357,7 @@ def run(case: Case, mode: str, batch_size: int, calls: int, top: int) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    kept_freed_memory = keep_freed_memory()  # as the benchmark and the trainers run
+    host_memory = configure_host_memory()  # as the benchmark and the trainers run
     parser = argparse.ArgumentParser(prog="python -m experiments.profile_ops", description=__doc__.splitlines()[0])
     parser.add_argument("--case", default="ntu", help=f"one of {', '.join(c.name for c in DEFAULT_CASES)} (default ntu)")
     parser.add_argument("--mode", choices=["train", "eval"], default="train")
@@ -377,7 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         parser.error(str(error))
     report = run(case, args.mode, args.batch_size, args.calls, args.top)
-    report["environment"]["keep_freed_memory"] = kept_freed_memory
+    report["environment"]["host_memory"] = host_memory
     for kind, entry in report["kinds"].items():
         if entry["ops"]:
             print(f"{kind:>17}: {entry['ms_per_call']:9.2f} ms per call over {entry['ops']:4d} ops "
@@ -397,4 +397,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    restart_with_huge_pages()
     sys.exit(main())

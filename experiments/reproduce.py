@@ -35,7 +35,7 @@ import yaml
 from experiments import fusion_search, thesis
 from jaxshift.config import ConfigError, build, load_yaml, merge, to_dict
 from jaxshift.evaluate import score_checkpoint
-from jaxshift.host_memory import keep_freed_memory
+from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 
@@ -371,7 +371,7 @@ def report_markdown(report: dict[str, Any]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    keep_freed_memory()
+    configure_host_memory()
     parser = argparse.ArgumentParser(prog="python -m experiments.reproduce", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="quick", help="smoke, quick, full, or a preset YAML path (default: quick)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: results/reproduce_<preset>)")
@@ -390,4 +390,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    restart_with_huge_pages()
     raise SystemExit(main())

@@ -1,35 +1,46 @@
-"""Keep freed host memory in the process, so that XLA's large per-call buffers stop page-faulting.
+"""How the process's C library hands XLA its large per-call buffers, so that they stop page-faulting.
 
 XLA's CPU runtime allocates an executable's buffers with ``malloc`` on every call and frees them
 afterwards: 226 MiB for a V=12 batch-16 training step, 1.8 GiB for NTU at batch 16. glibc serves
 allocations that large with a fresh anonymous ``mmap`` (from a worker thread's arena it always does,
 whatever the mmap threshold) and unmaps them on ``free``, so every call page-faults its buffers in
-again and the kernel zeroes them: 58 thousand faults per V=12 step, 478 thousand per NTU step, about
-40 % of the training step's time on a 2-core machine (docs/performance.md).
+again, 4 KiB at a time, and the kernel zeroes them: 58 thousand faults per V=12 step, 478 thousand
+per NTU step, about 40 % of the training step's time on a 2-core machine (docs/performance.md).
+Two remedies, and :func:`configure_host_memory` picks one:
 
-:func:`keep_freed_memory` sets glibc's allocator to one arena, no ``mmap`` and no trimming, so big
-buffers come from the heap and are reused from call to call. The price: the process keeps the heap
-it reached at its peak (its RSS does not shrink after a large step), and that heap holds the buffers
-of every call alive at once. A call's buffers are allocated when it is dispatched, so the trainer's
-loop, which dispatches the next step before the last one ends, keeps two or three steps' buffers:
-1.3-2.4x the memory of returning them, for steps 1.24-1.39x faster (docs/performance.md, item 8).
-Even calls made one after another can take a second region, when the next call's buffers are
-allocated before the last call's are freed (a race within a millisecond; "Not reached", Memory).
-And XLA compiles about 1.5x slower, its compiler
-threads now sharing one arena (NTU train step at batch 64: 5.3-6.1 s -> 7.9-9.0 s), a one-off cost
-per shape that a training run earns back within its first tens of steps.
+* **Transparent huge pages** (:func:`restart_with_huge_pages`, docs/performance.md, item 16). With
+  glibc's tunable ``glibc.malloc.hugetlb=1`` the allocator advises the kernel to back its mappings
+  with 2 MiB pages: 512 times fewer faults, and the memory still goes back to the system after every
+  call. Synchronised calls run as fast as with the other remedy, and the trainer's loop, which keeps
+  the next step in flight, runs faster and at 1x the memory instead of 2-3x. The tunable is read
+  when the process starts, so the entry points restart themselves with it (in their ``__main__``
+  block, before any work) where the kernel offers huge pages (``always`` or ``madvise`` in
+  ``/sys/kernel/mm/transparent_hugepage/enabled``) and glibc is 2.35 or newer.
+  ``JAXSHIFT_HUGE_PAGES=0`` turns this off; setting ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1``
+  yourself before starting Python does the same for your own scripts.
+* **Freed memory kept** (:func:`keep_freed_memory`, item 8), where huge pages are not available: one
+  arena, no ``mmap`` and no trimming, so big buffers come from the heap and are reused from call to
+  call. The price: the process keeps the heap it reached at its peak, and that heap holds the
+  buffers of every call alive at once. A call's buffers are allocated when it is dispatched, so the
+  trainer's loop keeps two or three steps' buffers: 1.3-2.4x the memory of returning them, for steps
+  1.24-1.39x faster. Even calls made one after another can take a second region, when the next
+  call's buffers are allocated before the last call's are freed (a race within a millisecond; "Not
+  reached", Memory). And XLA compiles about 1.5x slower, its compiler threads sharing one arena (NTU
+  train step at batch 64: 5.3-6.1 s -> 7.9-9.0 s). It only works before JAX starts its CPU backend
+  (the first computation): XLA's threads take their arenas then. ``JAXSHIFT_KEEP_FREED_MEMORY=0``
+  turns it off.
 
-It only works before JAX starts its CPU backend (the first computation): XLA's threads take their
-arenas then. The project's entry points call it first thing; call it yourself at the top of a script.
-This module imports nothing from JAX for that reason. ``JAXSHIFT_KEEP_FREED_MEMORY=0`` in the
-environment turns it off (for a process that must give memory back between large steps).
+This module imports nothing from JAX, so that a script can call it first thing.
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+import re
 import sys
+from pathlib import Path
+from typing import Mapping
 
 # mallopt parameters (glibc's malloc.h).
 _M_TRIM_THRESHOLD = -1
@@ -69,3 +80,74 @@ def keep_freed_memory() -> bool:
     # mmap for anything over its 64 MiB heap); no mmap; -1 disables trimming the heap's top.
     settings = ((_M_ARENA_MAX, 1), (_M_MMAP_MAX, 0), (_M_TRIM_THRESHOLD, -1))
     return all(mallopt(parameter, value) == 1 for parameter, value in settings)
+
+
+# --- transparent huge pages -------------------------------------------------------------------
+
+HUGE_PAGES_TUNABLE = "glibc.malloc.hugetlb=1"
+THP_SETTING = Path("/sys/kernel/mm/transparent_hugepage/enabled")
+_RESTARTED = "JAXSHIFT_HUGE_PAGES_RESTARTED"
+
+
+def transparent_huge_pages(setting: Path = THP_SETTING) -> str | None:
+    """The kernel's transparent-huge-page mode, ``always``, ``madvise`` or ``never`` (the bracketed
+    word of ``setting``); None where the file is missing or unreadable (not Linux, no THP)."""
+    try:
+        text = setting.read_text()
+    except OSError:
+        return None
+    mode = re.search(r"\[(\w+)\]", text)
+    return mode.group(1) if mode else None
+
+
+def glibc_version() -> tuple[int, int] | None:
+    """(major, minor) of the running glibc; None under another C library."""
+    try:
+        version = ctypes.CDLL(None).gnu_get_libc_version
+    except (OSError, AttributeError, TypeError):
+        return None
+    version.restype = ctypes.c_char_p
+    major, minor = version().decode().split(".")[:2]
+    return int(major), int(minor)
+
+
+def huge_pages_advised(environ: Mapping[str, str] = os.environ) -> bool:
+    """Whether ``environ`` sets glibc's hugetlb tunable to 1 (tunables are ``:``-separated)."""
+    return HUGE_PAGES_TUNABLE in environ.get("GLIBC_TUNABLES", "").split(":")
+
+
+def huge_pages_restart_environment(environ: Mapping[str, str], thp_mode: str | None,
+                                   glibc: tuple[int, int] | None) -> dict[str, str] | None:
+    """The environment to restart with so that glibc advises huge pages, or None where a restart
+    would not help: turned off (``JAXSHIFT_HUGE_PAGES=0``), already advised or already restarted,
+    no huge pages from the kernel (``thp_mode`` not ``always``/``madvise``), or no glibc 2.35+."""
+    if environ.get("JAXSHIFT_HUGE_PAGES", "1") == "0" or environ.get(_RESTARTED) or huge_pages_advised(environ):
+        return None
+    if thp_mode not in ("always", "madvise") or glibc is None or glibc < (2, 35):
+        return None
+    tunables = [entry for entry in environ.get("GLIBC_TUNABLES", "").split(":") if entry]
+    return {**environ, "GLIBC_TUNABLES": ":".join(tunables + [HUGE_PAGES_TUNABLE]), _RESTARTED: "1"}
+
+
+def restart_with_huge_pages() -> None:
+    """Re-execute this process (the same interpreter and command line) with glibc's allocator
+    advising transparent huge pages, when :func:`huge_pages_restart_environment` says it helps;
+    return without doing anything otherwise. For an entry point's ``__main__`` block, before any
+    work: everything the process did so far is discarded."""
+    if not sys.platform.startswith("linux"):
+        return
+    environment = huge_pages_restart_environment(os.environ, transparent_huge_pages(), glibc_version())
+    if environment is None:
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execve(sys.executable, sys.orig_argv, environment)
+
+
+def configure_host_memory() -> str:
+    """The entry points' first call: ``"huge pages"`` when glibc advises them in this process (then
+    freed memory is returned as usual), else ``"freed memory kept"`` if :func:`keep_freed_memory`
+    took effect, else ``"default"``."""
+    if huge_pages_advised() and transparent_huge_pages() in ("always", "madvise"):
+        return "huge pages"
+    return "freed memory kept" if keep_freed_memory() else "default"
