@@ -11,8 +11,10 @@ Two remedies, and :func:`configure_host_memory` picks one:
 * **Transparent huge pages** (:func:`restart_with_huge_pages`, docs/performance.md, item 16). With
   glibc's tunable ``glibc.malloc.hugetlb=1`` the allocator advises the kernel to back its mappings
   with 2 MiB pages: 512 times fewer faults, and the memory still goes back to the system after every
-  call. Synchronised calls run as fast as with the other remedy, and the trainer's loop, which keeps
-  the next step in flight, runs faster and at 1x the memory instead of 2-3x. The tunable is read
+  call, so a process holds 1x its steps' buffers instead of 2-3x. On a 2-core machine the speed was
+  the other remedy's within the host's drift, faster for large steps in the trainer's loop, and
+  slower for a small (V=12) step called synchronously, whose buffers the kernel zeroes on every
+  call (item 16 has the figures). The tunable is read
   when the process starts, so the entry points restart themselves with it (in their ``__main__``
   block, before any work) where the kernel offers huge pages (``always`` or ``madvise`` in
   ``/sys/kernel/mm/transparent_hugepage/enabled``) and glibc is 2.35 or newer.
