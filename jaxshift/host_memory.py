@@ -88,6 +88,8 @@ def keep_freed_memory() -> bool:
 
 HUGE_PAGES_TUNABLE = "glibc.malloc.hugetlb=1"
 THP_SETTING = Path("/sys/kernel/mm/transparent_hugepage/enabled")
+# Set in the restarted process: glibc drops GLIBC_TUNABLES from the environment of a secure (setuid)
+# process, and without this mark such a process would restart itself forever.
 _RESTARTED = "JAXSHIFT_HUGE_PAGES_RESTARTED"
 
 
