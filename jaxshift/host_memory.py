@@ -61,6 +61,17 @@ def _jax_backend_started() -> bool:
     return bool(started()) if started is not None else True
 
 
+def glibc_version() -> tuple[int, int] | None:
+    """(major, minor) of the running glibc; None under another C library."""
+    try:
+        version = ctypes.CDLL(None).gnu_get_libc_version
+    except (OSError, AttributeError, TypeError):
+        return None
+    version.restype = ctypes.c_char_p
+    major, minor = version().decode().split(".")[:2]
+    return int(major), int(minor)
+
+
 def keep_freed_memory() -> bool:
     """Make glibc keep freed memory for reuse (one arena, no mmap, no trimming).
 
@@ -70,12 +81,9 @@ def keep_freed_memory() -> bool:
     """
     if os.environ.get("JAXSHIFT_KEEP_FREED_MEMORY", "1") == "0" or _jax_backend_started():
         return False
-    try:
-        libc = ctypes.CDLL(None)
-        mallopt = libc.mallopt
-        libc.gnu_get_libc_version  # only glibc has both
-    except (OSError, AttributeError, TypeError):
+    if glibc_version() is None:
         return False
+    mallopt = ctypes.CDLL(None).mallopt
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     mallopt.restype = ctypes.c_int
     # One arena, so XLA's worker threads allocate from the main heap (a thread arena falls back to
@@ -88,6 +96,7 @@ def keep_freed_memory() -> bool:
 
 HUGE_PAGES_TUNABLE = "glibc.malloc.hugetlb=1"
 THP_SETTING = Path("/sys/kernel/mm/transparent_hugepage/enabled")
+THP_MODES_ON_REQUEST = ("always", "madvise")  # the kernel modes that grant huge pages to advised memory
 # Set in the restarted process: glibc drops GLIBC_TUNABLES from the environment of a secure (setuid)
 # process, and without this mark such a process would restart itself forever.
 _RESTARTED = "JAXSHIFT_HUGE_PAGES_RESTARTED"
@@ -104,17 +113,6 @@ def transparent_huge_pages(setting: Path = THP_SETTING) -> str | None:
     return mode.group(1) if mode else None
 
 
-def glibc_version() -> tuple[int, int] | None:
-    """(major, minor) of the running glibc; None under another C library."""
-    try:
-        version = ctypes.CDLL(None).gnu_get_libc_version
-    except (OSError, AttributeError, TypeError):
-        return None
-    version.restype = ctypes.c_char_p
-    major, minor = version().decode().split(".")[:2]
-    return int(major), int(minor)
-
-
 def huge_pages_advised(environ: Mapping[str, str] = os.environ) -> bool:
     """Whether ``environ`` sets glibc's hugetlb tunable to 1 (tunables are ``:``-separated)."""
     return HUGE_PAGES_TUNABLE in environ.get("GLIBC_TUNABLES", "").split(":")
@@ -127,7 +125,7 @@ def huge_pages_restart_environment(environ: Mapping[str, str], thp_mode: str | N
     no huge pages from the kernel (``thp_mode`` not ``always``/``madvise``), or no glibc 2.35+."""
     if environ.get("JAXSHIFT_HUGE_PAGES", "1") == "0" or environ.get(_RESTARTED) or huge_pages_advised(environ):
         return None
-    if thp_mode not in ("always", "madvise") or glibc is None or glibc < (2, 35):
+    if thp_mode not in THP_MODES_ON_REQUEST or glibc is None or glibc < (2, 35):
         return None
     tunables = [entry for entry in environ.get("GLIBC_TUNABLES", "").split(":") if entry]
     return {**environ, "GLIBC_TUNABLES": ":".join(tunables + [HUGE_PAGES_TUNABLE]), _RESTARTED: "1"}
@@ -152,6 +150,6 @@ def configure_host_memory() -> str:
     """The entry points' first call: ``"huge pages"`` when glibc advises them in this process (then
     freed memory is returned as usual), else ``"freed memory kept"`` if :func:`keep_freed_memory`
     took effect, else ``"default"``."""
-    if huge_pages_advised() and transparent_huge_pages() in ("always", "madvise"):
+    if huge_pages_advised() and transparent_huge_pages() in THP_MODES_ON_REQUEST:
         return "huge pages"
     return "freed memory kept" if keep_freed_memory() else "default"

@@ -65,7 +65,7 @@ def test_it_refuses_once_jax_has_started() -> None:
     assert _run(script) == {"kept": False}
 
 
-HUGE_PAGES_POSSIBLE = (sys.platform.startswith("linux") and host_memory.transparent_huge_pages() in ("always", "madvise")
+HUGE_PAGES_POSSIBLE = (sys.platform.startswith("linux") and host_memory.transparent_huge_pages() in host_memory.THP_MODES_ON_REQUEST
                        and (host_memory.glibc_version() or (0, 0)) >= (2, 35))
 
 
