@@ -14,7 +14,7 @@
     exclude_classes: []        # e.g. [A051, ..., A060] for the 50 single-person NTU classes
 
 Every output sample has ``num_frames`` frames, is complete and in the body frame (see
-data_tools.preprocess). Sequences that cannot be used are dropped and counted per group and
+jaxshift.preprocess). Sequences that cannot be used are dropped and counted per group and
 reason; bad source files are skipped by the reader and listed. The summary at the end lists both.
 """
 
@@ -32,7 +32,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from data_tools.preprocess import (
+from jaxshift.preprocess import (
     InvalidSequence,
     PreprocessConfig,
     PreprocessError,

@@ -5,7 +5,7 @@
 
 Definitions (thesis Section 6.3; a *skeleton* is one person detected in one frame, i.e. with at
 least one joint of the layout observed; a frame is *complete* for a group when every joint of the
-group is observed for every person the sample keeps, as in data_tools.preprocess: person 0, and
+group is observed for every person the sample keeps, as in jaxshift.preprocess: person 0, and
 another person only when complete in at least ``min_person_share`` of person 0's complete frames):
 
 MSPS   mean skeletons per sample: skeletons in the dataset / samples (group independent).
@@ -28,7 +28,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from data_tools.preprocess import complete_frames, group_indices, main_persons
+from jaxshift.preprocess import complete_frames, group_indices, main_persons
 from jaxshift.dataset import Dataset, DatasetError, open_dataset
 from jaxshift.progress import Progress
 from jaxshift.skeleton import JOINT_GROUPS, Layout, get_layout

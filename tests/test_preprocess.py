@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from data_tools.preprocess import (
+from jaxshift.preprocess import (
     InvalidSequence,
     PreprocessConfig,
     PreprocessError,

@@ -11,7 +11,7 @@ import pytest
 
 from data_tools import synthesize as synth_cli
 from data_tools.lift import Intrinsics, LiftSettings, lift_sequence
-from data_tools.preprocess import is_valid
+from jaxshift.preprocess import is_valid
 from data_tools.stats import quality_report
 from data_tools.synthetic import HRC_ACTIONS, PRETRAIN_ACTIONS, NoiseConfig, SynthConfig, recordings, takes
 from data_tools.synthetic.generator import perform
