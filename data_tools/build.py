@@ -42,7 +42,7 @@ from jaxshift.preprocess import (
     select_group,
 )
 from data_tools.splits import SplitConfig, apply_split, single_person_classes, summarize
-from jaxshift.config import ConfigError, load_yaml, parse_overrides
+from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import META_FIELDS, DatasetError, DatasetInfo, Sequence, open_dataset, write_dataset
 from jaxshift.progress import Progress
 from jaxshift.skeleton import get_layout
@@ -311,6 +311,7 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
                 f"{config.source.format} {config.source.path}; {_describe(config)}; "
                 f"upstream: {source.info.source}"
             ),
+            preprocess=None if config.raw else to_dict(config.preprocess),
         )
         write_dataset(group_result.path, group_samples, info, {name: list(values) for name, values in splits.items()})
     return result

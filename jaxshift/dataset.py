@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Any, Iterable, Iterator
 
 import h5py
 import numpy as np
@@ -107,10 +107,14 @@ def make_sequence(
 
 @dataclass(frozen=True)
 class DatasetInfo:
+    """preprocess: the ``jaxshift.preprocess.PreprocessConfig`` fields the samples were made with
+    (attribute ``preprocess``, JSON; written by data_tools.build), None for raw or older files."""
+
     layout: str
     num_persons: int
     class_names: tuple[str, ...]
     source: str = ""
+    preprocess: dict[str, Any] | None = None
 
 
 def write_dataset(
@@ -151,6 +155,8 @@ def write_dataset(
         handle.attrs["num_persons"] = info.num_persons
         handle.attrs["class_names"] = json.dumps(list(info.class_names))
         handle.attrs["source"] = info.source
+        if info.preprocess is not None:
+            handle.attrs["preprocess"] = json.dumps(info.preprocess)
         empty = np.zeros((0,) + shape_tail + (3,), np.float32)
 
         def put(where: h5py.Group, name: str, data: object, dtype: object = None) -> None:
@@ -263,6 +269,7 @@ def open_dataset(path: str | Path) -> Dataset:
         num_persons=int(handle.attrs["num_persons"]),
         class_names=tuple(json.loads(handle.attrs["class_names"])),
         source=str(handle.attrs.get("source", "")),
+        preprocess=json.loads(handle.attrs["preprocess"]) if "preprocess" in handle.attrs else None,
     )
     get_layout(info.layout)
     decode = np.vectorize(lambda value: value.decode() if isinstance(value, bytes) else str(value), otypes=[object])
