@@ -14,7 +14,7 @@ from data_tools.lift import Intrinsics, LiftSettings, lift_sequence
 from jaxshift.preprocess import is_valid
 from data_tools.stats import quality_report
 from data_tools.synthetic import HRC_ACTIONS, PRETRAIN_ACTIONS, NoiseConfig, SynthConfig, recordings, takes
-from data_tools.synthetic.generator import perform
+from data_tools.synthetic.generator import other_hand_rate, perform, uses_other_hand
 from data_tools.synthetic.sensor import joint_noise_std
 from jaxshift.config import ConfigError, build, load_yaml
 from jaxshift.dataset import open_dataset
@@ -134,6 +134,31 @@ def test_left_handed_subject_performs_one_hand_actions_with_the_left_hand() -> N
         active = "left" if take.subject.subject_id == 3 else "right"
         idle = "right" if active == "left" else "left"
         assert raised[active] > 0.2 and raised[active] > 2.5 * raised[idle], (take, raised)
+
+
+def test_other_hand_takes_mirror_the_active_hand_at_each_subjects_rate() -> None:
+    base = {"world": "hrc", "subjects": 4, "left_handed": [3], "repetitions": 6, "classes": ["STOP", "POINT"]}
+    plain = build(SynthConfig, base)
+    config = build(SynthConfig, {**base, "other_hand_rate": [0.3, 0.7]})
+    rates = [other_hand_rate(config, subject) for subject in range(1, 5)]
+    assert all(0.3 <= rate <= 0.7 for rate in rates) and len(set(rates)) == 4
+    left, right = WHOLEBODY.index("left_wrist"), WHOLEBODY.index("right_wrist")
+    swapped_takes = 0
+    for take in takes(config):
+        _, joints, _ = perform(config, take)
+        _, plain_joints, _ = perform(plain, take)
+        swapped = uses_other_hand(config, take)
+        swapped_takes += swapped
+        raised = {side: np.ptp(joints[:, joint, 2]) for side, joint in (("left", left), ("right", right))}
+        dominant = "left" if take.subject.subject_id == 3 else "right"
+        active = {"left": "right", "right": "left"}[dominant] if swapped else dominant
+        assert raised[active] > 0.2 and raised[active] > 2.5 * min(raised.values()), (take, raised)
+        if not swapped:
+            # Takes done with the usual hand are exactly the takes of a world without the option.
+            np.testing.assert_array_equal(joints, plain_joints)
+    assert 0 < swapped_takes < len(takes(config))
+    with pytest.raises(ValueError, match="other_hand_rate must be \\[low, high\\]"):
+        build(SynthConfig, {**base, "other_hand_rate": [0.5, 0.2]})
 
 
 def test_pretrain_world_views_subjects_and_splits(tmp_path: Path) -> None:

@@ -48,6 +48,8 @@ class SynthConfig:
     takes_per_class: when set, each class gets this many takes with the subjects in turn;
     otherwise every subject performs every class ``repetitions`` times. Each take is recorded by
     every camera view. The file is ``<name>_wholebody.h5`` (name defaults to the world).
+    other_hand_rate: [low, high]; each subject performs a take with its other hand (the whole take
+    mirrored between the hands) at its own rate, drawn uniformly from this range.
     """
 
     world: Literal["hrc", "pretrain"]
@@ -60,6 +62,7 @@ class SynthConfig:
     takes_per_class: int | None = None
     classes: tuple[str, ...] = ()
     variant_loyalty: float = 0.8  # probability a subject performs its own preferred variant
+    other_hand_rate: tuple[float, float] = (0.0, 0.0)
     jitter: float = 0.08  # radians, per-recording jitter of target angles
     drift: float = 0.03  # radians, slow random drift of every body DOF
     finger_drift: float = 0.08  # radians, the same for the fingers
@@ -81,6 +84,9 @@ class SynthConfig:
         for name in ("left_handed_fraction", "variant_loyalty"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if len(self.other_hand_rate) != 2 or not 0.0 <= self.other_hand_rate[0] <= self.other_hand_rate[1] <= 1.0:
+            raise ValueError(f"other_hand_rate must be [low, high] with 0 <= low <= high <= 1, got "
+                             f"{list(self.other_hand_rate)}")
         for name in ("jitter", "drift", "finger_drift"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -151,6 +157,23 @@ def _frame_times(rng: np.random.Generator, camera: CameraConfig) -> np.ndarray:
     return times[times < duration]
 
 
+def other_hand_rate(config: SynthConfig, subject_id: int) -> float:
+    """How often subject ``subject_id`` performs a take with its other hand."""
+    low, high = config.other_hand_rate
+    return float(np.random.default_rng([config.seed, 19, subject_id]).uniform(low, high)) if high > 0 else 0.0
+
+
+def uses_other_hand(config: SynthConfig, take: Take) -> bool:
+    """Whether ``take`` is performed with the subject's other hand.
+
+    A stream of its own, so that a world without other-hand takes records the same bytes as before.
+    """
+    rate = other_hand_rate(config, take.subject.subject_id)
+    rng = np.random.default_rng([config.seed, _WORLD_KEY[config.world], take.action_index,
+                                 take.subject.subject_id, take.replication, 23])
+    return rate > 0 and bool(rng.random() < rate)
+
+
 def perform(config: SynthConfig, take: Take) -> tuple[np.ndarray, np.ndarray, str]:
     """The take in the subject frame: (frame_time (T,), joints (T, V, 3), variant)."""
     action = WORLDS[config.world][take.action_index]
@@ -170,6 +193,8 @@ def perform(config: SynthConfig, take: Take) -> tuple[np.ndarray, np.ndarray, st
 
     motion = Motion(u, length * duration, subject, rng, subject.style.amplitude * float(np.exp(rng.normal(0, 0.05))),
                     config.jitter)
+    if uses_other_hand(config, take):
+        motion.dom, motion.other = motion.other, motion.dom
     motion.stand_relaxed()
     action.build(motion, variant)
 
