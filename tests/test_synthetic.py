@@ -236,7 +236,7 @@ def test_cli_reports_and_rejects_bad_config(tmp_path: Path, capsys: pytest.Captu
 
 
 def test_within_subset_accuracy_ignores_other_classes() -> None:
-    from data_tools.synthetic.learnability import per_class_accuracy, within_accuracy
+    from experiments.learnability import per_class_accuracy, within_accuracy
     from jaxshift.evaluate import Scores
 
     names = ("WALK", "REST", "STOP")

@@ -1,7 +1,7 @@
 """Does the synthetic world have the structure it was built with? Per-class and within-subset accuracy
 of trained group networks (the closing-note check of docs/synthetic.md).
 
-    python -m data_tools.synthetic.learnability --groups body hands left_hand right_hand \\
+    python -m experiments.learnability --groups body hands left_hand right_hand \\
         --checkpoint 'runs/synth_learn_{group}/best.ckpt' --dataset 'data/synthetic_seed1/hrc_{group}.h5'
 
 For each group it scores the checkpoint on the dataset (all samples, or ``--split``/``--subset``)
@@ -52,7 +52,7 @@ def per_class_accuracy(scores: Scores) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m data_tools.synthetic.learnability", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m experiments.learnability", description=__doc__.split("\n")[0])
     parser.add_argument("--groups", nargs="+", required=True, help="joint groups, substituted for {group}")
     parser.add_argument("--checkpoint", required=True, help="checkpoint path template, e.g. 'runs/x_{group}/best.ckpt'")
     parser.add_argument("--dataset", required=True, help="group dataset path template, e.g. 'data/hrc_{group}.h5'")
