@@ -24,7 +24,7 @@ import numpy as np
 from jaxshift.skeleton import get_layout
 
 Rule = Literal["median", "min"]
-_RULES = ("median", "min")
+RULES: tuple[str, ...] = ("median", "min")
 
 
 @dataclass(frozen=True)
@@ -102,8 +102,8 @@ def _check_window(size: int) -> None:
 
 
 def _check_rule(rule: str) -> None:
-    if rule not in _RULES:
-        raise ValueError(f"depth rule must be one of {_RULES}, got {rule!r}")
+    if rule not in RULES:
+        raise ValueError(f"depth rule must be one of {RULES}, got {rule!r}")
 
 
 def sample_depth(depth: np.ndarray, uv: np.ndarray, valid: np.ndarray, windows: np.ndarray, rules: np.ndarray) -> np.ndarray:

@@ -26,9 +26,18 @@ import numpy as np
 
 from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData, load_json, number_array
+from data_tools.readers.common import (
+    POSITIVE,
+    ReadError,
+    SourceData,
+    load_json,
+    number_array,
+    reader_options,
+    require_float32,
+)
 from data_tools.readers.keypoints import (
     BODY_SIZE,
+    DEPTH_OPTION_RULES,
     assemble_wholebody,
     check_labels,
     depth_source,
@@ -89,8 +98,10 @@ def _read_mmpose(path: Path, document: Any) -> tuple[np.ndarray, Frames]:
 
 
 def _mmpose_person(path: Path, at: str, instance: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    points = number_array(instance.get("keypoints"), path, f"{at}.keypoints", "keypoints")
-    scores = number_array(instance.get("keypoint_scores"), path, f"{at}.keypoint_scores", "keypoint scores")
+    points = number_array(instance.get("keypoints"), path, f"{at}.keypoints", "keypoints",
+                          lambda index: f"keypoint {index[0]}" + (f", {'xy'[index[1]]}" if len(index) > 1 else ""))
+    scores = number_array(instance.get("keypoint_scores"), path, f"{at}.keypoint_scores", "keypoint scores",
+                          lambda index: f"score of keypoint {index[0]}")
     if points.shape != (NUM_KEYPOINTS, 2):
         raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} [x, y] pairs, got shape {points.shape}")
     if scores.shape != (NUM_KEYPOINTS,):
@@ -124,7 +135,8 @@ def _read_openpifpaf_lines(path: Path) -> tuple[np.ndarray, Frames]:
 
 
 def _openpifpaf_person(path: Path, at: str, prediction: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    flat = number_array(prediction.get("keypoints"), path, f"{at}.keypoints", "keypoints")
+    flat = number_array(prediction.get("keypoints"), path, f"{at}.keypoints", "keypoints",
+                        lambda index: f"value {index[0]} (keypoint {index[0] // 3}, {('x', 'y', 'c')[index[0] % 3]})")
     if flat.shape != (NUM_KEYPOINTS * 3,):
         raise ReadError(path, f"{at}.keypoints", f"expected {NUM_KEYPOINTS} x, y, c triples, got {flat.size} values")
     triples = flat.reshape(NUM_KEYPOINTS, 3)
@@ -181,6 +193,8 @@ def _read_npz(path: Path) -> tuple[np.ndarray, Frames]:
     if np.isinf(data).any():
         frame = int(np.argwhere(np.isinf(data))[0, 0])
         raise ReadError(path, f"frame {frame}", "infinite coordinate; expected finite numbers (NaN or mask for missing)")
+    require_float32(data[..., :2], path, "data", "coordinates",
+                    lambda index: f"frame {index[0]}, person {index[1]}, keypoint {index[2]}, {'xy'[index[3]]}")
     missing = ~np.isfinite(data[..., :2]).all(axis=-1) | ~np.isfinite(confidence)
     if mask is not None:
         missing |= mask.astype(bool)
@@ -237,6 +251,7 @@ def coco_wholebody_sequence(
     return wholebody_sequence(path.stem, joints, mask, numbers, fps, label, str(path))
 
 
+@reader_options(**DEPTH_OPTION_RULES, fps=POSITIVE, gate=POSITIVE)
 def read_coco_wholebody(
     path: str | Path,
     *,

@@ -1,21 +1,34 @@
 """What every reader shares: the error type, the lazy result of a batch read, and small parse helpers.
 
 A reader turns one source format into ``jaxshift.dataset.Sequence`` objects. Single-file functions
-raise ``ReadError``; batch readers (``READERS``) catch it per file, record ``(file, message)`` in
-``SourceData.failures`` and go on, so one bad file never costs the others.
+raise ``ReadError``; batch readers (``READERS``) catch it (and any other exception) per file, record
+``(file, message)`` in ``SourceData.failures`` and go on, so one bad file never costs the others.
+
+Coordinates are stored as float32: a number that is finite as text but beyond float32's range would
+become infinite, i.e. "missing", so ``number_array``, ``parse_float(..., float32=True)`` and
+``reader_sequence`` refuse it with the place it came from. Batch readers check their options
+against their signatures (``reader_options``) before they read anything.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import math
+import os
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator, TypeVar
 
 import numpy as np
 
-from jaxshift.dataset import DatasetError, DatasetInfo, Sequence
+from jaxshift.dataset import DatasetError, DatasetInfo, Sequence, make_sequence
+from jaxshift.skeleton import get_layout
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 class ReadError(ValueError):
@@ -69,6 +82,9 @@ def collect(
         except DatasetError as error:
             failures.append((name(item), f"{name(item)}: {error}"))
             continue
+        except Exception as error:  # noqa: BLE001 - one file's surprise must not cost the others; it is listed
+            failures.append((name(item), unexpected_failure(name(item), error)))
+            continue
         if sequence is None:
             continue
         if not sequence.mask.any():
@@ -77,6 +93,13 @@ def collect(
                              f"{sequence.num_frames} frames; expected at least one detected person"))
             continue
         yield sequence
+
+
+def unexpected_failure(name: str, error: Exception) -> str:
+    """The bad-list message for an exception no reader check anticipated: its type and message, so a
+    reader bug is visible in the list instead of hidden behind "bad file"."""
+    return (f"{name}: unexpected {type(error).__name__}: {error} (no reader check caught this input; "
+            "please report it with the file)")
 
 
 def load_json(path: Path) -> Any:
@@ -108,8 +131,11 @@ def _reject_constant(name: str) -> float:
     raise _ConstantError(name)
 
 
-def number_array(value: Any, path: Path, where: str, what: str) -> np.ndarray:
-    """A (nested, rectangular) list of JSON numbers as float64; anything else is a ReadError."""
+def number_array(
+    value: Any, path: Path, where: str, what: str, describe: Callable[[tuple[int, ...]], str] | None = None
+) -> np.ndarray:
+    """A (nested, rectangular) list of JSON numbers as float64; anything else, or a number beyond
+    float32, is a ReadError (``describe(index)`` names an element, see ``require_float32``)."""
     if not isinstance(value, list):
         raise ReadError(path, where, f"{what}: expected a list of numbers, got {type(value).__name__}")
     try:
@@ -127,17 +153,74 @@ def number_array(value: Any, path: Path, where: str, what: str) -> np.ndarray:
         raise ReadError(path, where, f"{what}: a number is too large for a float") from None
     if not np.all(np.isfinite(array)):
         raise ReadError(path, where, f"{what}: expected finite numbers, found NaN or infinity")
+    require_float32(array, path, where, what, describe)
     return array
 
 
-def parse_float(token: str, path: Path, where: str, what: str) -> float:
-    """One finite float from a text token."""
+def overflows_float32(values: np.ndarray) -> np.ndarray:
+    """Which of ``values`` (any shape) are finite but become infinite as float32."""
+    values = np.asarray(values, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        return np.isfinite(values) & ~np.isfinite(values.astype(np.float32))
+
+
+def require_float32(
+    values: np.ndarray,
+    path: str | Path,
+    where: str,
+    what: str,
+    describe: Callable[[tuple[int, ...]], str] | None = None,
+) -> None:
+    """A ReadError naming the first value of ``values`` that overflows float32 (its index through
+    ``describe``, default ``item [i][j]...``); nothing when all fit."""
+    bad = overflows_float32(values)
+    if not bad.any():
+        return
+    index = tuple(int(i) for i in np.argwhere(bad)[0])
+    place = describe(index) if describe else "item " + "".join(f"[{i}]" for i in index)
+    raise ReadError(path, where, f"{what}: {place} is {float(np.asarray(values)[index]):.6g}, "
+                    f"beyond float32 (largest {FLOAT32_MAX:.6g}), the precision the dataset stores; "
+                    "expected a real coordinate")
+
+
+def reader_sequence(
+    sample_id: str,
+    joints: np.ndarray,
+    mask: np.ndarray,
+    *,
+    path: str | Path,
+    layout: str,
+    where: str = "",
+    **fields: Any,
+) -> Sequence:
+    """``make_sequence`` for readers: an observed joint (mask True) whose coordinate overflows float32
+    is a ReadError naming the frame, person and joint, instead of silently becoming missing.
+
+    joints: (T, M, V, 3) float64; mask: (T, M, V); fields: frame_time and the metadata of make_sequence.
+    """
+    joints = np.asarray(joints, dtype=np.float64)
+    bad = overflows_float32(joints) & np.asarray(mask, dtype=bool)[..., None]
+    if bad.any():
+        frame, person, joint, axis = (int(i) for i in np.argwhere(bad)[0])
+        name = get_layout(layout).joint_names[joint]
+        place = f"{where}, " if where else ""
+        raise ReadError(path, f"{place}frame {frame} (0-based), person {person}, joint {joint} ({name})",
+                        f"{'xyz'[axis]} = {joints[frame, person, joint, axis]:.6g} is beyond float32 "
+                        f"(largest {FLOAT32_MAX:.6g}), the precision the dataset stores; expected a real coordinate")
+    return make_sequence(sample_id, joints, mask, **fields)
+
+
+def parse_float(token: str, path: Path, where: str, what: str, *, float32: bool = False) -> float:
+    """One finite float from a text token; with ``float32``, also one that float32 can hold."""
     try:
         number = float(token)
     except ValueError:
         raise ReadError(path, where, f"{what}: expected a number, got {token[:40]!r}") from None
     if not math.isfinite(number):
         raise ReadError(path, where, f"{what}: expected a finite number, got {token[:40]!r}")
+    if float32 and overflows_float32(np.float64(number)):
+        raise ReadError(path, where, f"{what}: {token[:40]!r} is beyond float32 (largest {FLOAT32_MAX:.6g}), "
+                        "the precision the dataset stores; expected a real coordinate")
     return number
 
 
@@ -174,3 +257,127 @@ def require_dir(path: str | Path, what: str) -> Path:
     if not path.is_dir():
         raise ReadError(path, "", f"expected a directory of {what}")
     return path
+
+
+class OptionError(ValueError):
+    """A reader option with a value the reader cannot use; ``name`` is the keyword, ``expected`` what is allowed."""
+
+    def __init__(self, name: str, value: Any, expected: str) -> None:
+        self.name = name
+        self.value = value
+        self.expected = expected
+        super().__init__(f"option {name}: got {value!r:.80}; expected {expected}")
+
+    def __reduce__(self) -> tuple[type, tuple[str, Any, str]]:
+        return (type(self), (self.name, self.value, self.expected))
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A condition on an option's value beyond its type hint; ``expected`` completes "expected ..."."""
+
+    holds: Callable[[Any], bool]
+    expected: str
+
+
+def at_least(minimum: int) -> Rule:
+    return Rule(lambda value: value >= minimum, f"an integer >= {minimum}")
+
+
+POSITIVE = Rule(lambda value: value > 0, "a number > 0")
+ODD_WINDOW = Rule(lambda value: value >= 1 and value % 2 == 1, "an odd number of pixels >= 1")
+
+
+def one_of(values: Iterable[str]) -> Rule:
+    allowed = tuple(values)
+    return Rule(lambda value: value in allowed, "one of " + ", ".join(repr(value) for value in allowed))
+
+
+def _matches(value: Any, hint: Any) -> bool:
+    """Whether ``value`` (as YAML or Python gives it) has the type ``hint`` describes."""
+    origin = typing.get_origin(hint)
+    arguments = typing.get_args(hint)
+    if hint is Any:
+        return True
+    if hint is None or hint is type(None):
+        return value is None
+    if origin is typing.Literal:
+        return any(type(value) is type(allowed) and value == allowed for allowed in arguments)
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(value, argument) for argument in arguments)
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if hint is str:
+        return isinstance(value, str)
+    if hint is Path:
+        return isinstance(value, (str, os.PathLike))
+    if origin in (tuple, list):
+        items = arguments[:1] if origin is list or arguments[1:] == (Ellipsis,) else ()
+        return isinstance(value, (tuple, list)) and all(_matches(item, items[0]) for item in value if items)
+    if origin is dict:
+        key, item = arguments or (Any, Any)
+        return isinstance(value, dict) and all(_matches(k, key) and _matches(v, item) for k, v in value.items())
+    return isinstance(value, origin or hint) if isinstance(origin or hint, type) else True
+
+
+def _describe(hint: Any) -> str:
+    """What ``hint`` allows, in words, for an error message."""
+    origin = typing.get_origin(hint)
+    arguments = typing.get_args(hint)
+    if hint is None or hint is type(None):
+        return "null"
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(allowed) for allowed in arguments)
+    if origin in (typing.Union, types.UnionType):
+        # A path option also takes a string; "a path" says it.
+        shown = [argument for argument in arguments if not (argument is str and Path in arguments)]
+        return " or ".join(dict.fromkeys(_describe(argument) for argument in shown))
+    if origin in (tuple, list):
+        return f"a list of {_plural(arguments[0])}" if arguments else "a list"
+    if origin is dict:
+        return f"a mapping of {_plural(arguments[0])} to {_plural(arguments[1])}" if arguments else "a mapping"
+    words = {int: "an integer", float: "a finite number", str: "a string", bool: "true or false", Path: "a path"}
+    return words.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _plural(hint: Any) -> str:
+    return _describe(hint).removeprefix("a ").removeprefix("an ") + "s"
+
+
+F = TypeVar("F", bound=Callable[..., SourceData])
+
+
+def reader_options(**rules: Rule) -> Callable[[F], F]:
+    """Decorate a batch reader so every keyword option is checked against the reader's type hints, and
+    ``rules[name]`` when given, before anything is read; a bad one is an ``OptionError``.
+
+    Types follow what YAML gives: an integer is also a float, a string is also a path, a list is a tuple.
+    """
+
+    def decorate(reader: F) -> F:
+        signature = inspect.signature(reader)
+        unknown = set(rules) - set(signature.parameters)
+        if unknown:
+            raise TypeError(f"reader_options: {reader.__name__} has no option {sorted(unknown)}")
+
+        @functools.wraps(reader)
+        def checked(*args: Any, **options: Any) -> SourceData:
+            hints = typing.get_type_hints(reader)
+            bound = signature.bind(*args, **options)
+            for name in options:
+                value = bound.arguments[name]
+                hint = hints.get(name, Any)
+                if not _matches(value, hint):
+                    raise OptionError(name, value, _describe(hint))
+                rule = rules.get(name)
+                if rule is not None and value is not None and not rule.holds(value):
+                    raise OptionError(name, value, rule.expected)
+            return reader(*args, **options)
+
+        return checked  # type: ignore[return-value]
+
+    return decorate

@@ -16,11 +16,21 @@ from typing import Any, Callable, Sequence as Seq
 
 import numpy as np
 
-from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import DatasetInfo, Sequence
 from jaxshift.skeleton import OPENPOSE_HAND_POINTS, get_layout
 
-from data_tools.lift import Intrinsics, LiftSettings, lift_sequence
-from data_tools.readers.common import ReadError, SourceData, collect
+from data_tools.lift import RULES, Intrinsics, LiftSettings, lift_sequence
+from data_tools.readers.common import (
+    ODD_WINDOW,
+    POSITIVE,
+    OptionError,
+    ReadError,
+    Rule,
+    SourceData,
+    collect,
+    one_of,
+    reader_sequence,
+)
 
 WHOLEBODY = get_layout("wholebody")
 BODY_SIZE = len(WHOLEBODY.groups["body"])
@@ -209,13 +219,18 @@ def depth_source(
     body_rule: str = "median",
     hand_rule: str = "min",
 ) -> DepthSource | None:
-    """Reader options -> DepthSource (None when no depth is given); depth without intrinsics is an error."""
+    """Reader options -> DepthSource (None when no depth is given); depth without intrinsics, or the
+    other way round, is an OptionError."""
     if depth is None:
         if intrinsics is not None:
-            raise ValueError("intrinsics were given without depth images (option 'depth')")
+            raise OptionError("depth", None, "the depth images the given intrinsics belong to (a .npy file or a directory)")
         return None
     if intrinsics is None:
-        raise ValueError("depth images need the camera intrinsics (option 'intrinsics': cx, cy, fx, fy)")
+        raise OptionError("intrinsics", None, "the camera intrinsics (cx, cy, fx, fy) of the depth images")
+    try:
+        camera = Intrinsics.parse(intrinsics)
+    except (TypeError, ValueError) as error:
+        raise OptionError("intrinsics", intrinsics, f"(cx, cy, fx, fy) or {{cx, cy, fx, fy}}, finite, fx and fy > 0 ({error})") from None
     depth = Path(depth)
     if not depth.exists():
         raise ReadError(depth, "", "no such depth image file or directory")
@@ -227,7 +242,17 @@ def depth_source(
         rules=(("hands", hand_rule),),  # type: ignore[arg-type]
     )
     settings.per_joint("wholebody")  # validate windows and rules now, not at the first file
-    return DepthSource(depth=depth, intrinsics=Intrinsics.parse(intrinsics), settings=settings)
+    return DepthSource(depth=depth, intrinsics=camera, settings=settings)
+
+
+# The rules of the depth options every 2D reader takes (``depth_source``'s arguments).
+DEPTH_OPTION_RULES: dict[str, Rule] = {
+    "depth_scale": POSITIVE,
+    "body_window": ODD_WINDOW,
+    "hand_window": ODD_WINDOW,
+    "body_rule": one_of(RULES),
+    "hand_rule": one_of(RULES),
+}
 
 
 def need_depth(file: str | Path, what: str) -> ReadError:
@@ -256,10 +281,12 @@ def wholebody_sequence(
 
     frame_numbers (T,): frame_time is frame_numbers / fps, or the frame numbers themselves without an fps.
     """
-    return make_sequence(
+    return reader_sequence(
         name,
         joints[:, None],
         mask[:, None],
+        path=source_file,
+        layout="wholebody",
         frame_time=frame_numbers / fps if fps else frame_numbers,
         label=label,
         source_file=source_file,
@@ -307,6 +334,7 @@ def wholebody_batch(
     *,
     name_of: Callable[[Path], str] = lambda item: item.stem,
     note: str = "",
+    failures: list[tuple[str, str]] | None = None,
 ) -> SourceData:
     """A lazy ``wholebody`` stream (M=1) of ``read_sequence(item, depth_key, label)`` over ``items``.
 
@@ -314,8 +342,9 @@ def wholebody_batch(
     and ``note``. name_of(item): the sequence name that ``labels`` and the per-sequence depth use;
     depth_key is None when ``single`` (the depth option is that one sequence's own), else that name.
     Items without a label get -1; a bad item is recorded in ``SourceData.failures`` (``collect``).
+    failures: that list, when ``read_sequence`` also reports into it (e.g. single bad frames).
     """
-    failures: list[tuple[str, str]] = []
+    failures = [] if failures is None else failures
 
     def read_one(item: Path) -> Sequence:
         name = name_of(item)

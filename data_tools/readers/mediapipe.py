@@ -30,8 +30,9 @@ import numpy as np
 
 from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData
+from data_tools.readers.common import ReadError, SourceData, reader_options, require_float32
 from data_tools.readers.keypoints import (
+    DEPTH_OPTION_RULES,
     LEFT_WRIST,
     RIGHT_WRIST,
     assemble_wholebody,
@@ -67,21 +68,22 @@ _REQUIRED = ("data", "confidence", "point_names", "dims")
 class HolisticExport:
     """A pose-format Holistic export: named points with coordinates, validity and canvas size."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(
+        self,
+        path: Path,
+        data: np.ndarray,
+        confidence: np.ndarray,
+        mask: np.ndarray,
+        point_names: list[str],
+        dims: np.ndarray,
+        fps: float | None,
+    ) -> None:
+        """data (T, P, J, 3), confidence and mask (T, P, J; mask True = missing), point_names (J,)
+        "COMPONENT/POINT", dims (canvas width, height, ...); path names the source in errors."""
         self.path = path
-        try:
-            with np.load(path, allow_pickle=False) as archive:
-                missing = [key for key in _REQUIRED if key not in archive.files]
-                if missing:
-                    raise ReadError(path, "", f"missing arrays {missing}; expected a pose-format export with {list(_REQUIRED)}")
-                self.data = archive["data"].astype(np.float64)
-                confidence = archive["confidence"]
-                mask = archive["mask"].astype(bool) if "mask" in archive.files else np.zeros(confidence.shape, bool)
-                names = [str(name) for name in archive["point_names"]]
-                dims = archive["dims"]
-                self.fps = float(archive["fps"]) if "fps" in archive.files else None
-        except (OSError, ValueError) as error:
-            raise ReadError(path, "", f"not a readable .npz ({error})") from None
+        self.data = np.asarray(data, dtype=np.float64)
+        self.fps = fps
+        names = point_names
         if self.data.ndim != 4 or self.data.shape[-1] != 3 or confidence.shape != self.data.shape[:3]:
             raise ReadError(path, "data", f"expected (T, P, J, 3) data and (T, P, J) confidence, got {self.data.shape} and {confidence.shape}")
         if mask.shape != confidence.shape:
@@ -98,6 +100,24 @@ class HolisticExport:
         self.width, self.height = float(dims[0]), float(dims[1])
         self.valid = ~mask & (confidence > 0) & np.isfinite(self.data).all(axis=-1)
         self.index = {name: position for position, name in enumerate(names)}
+
+    @classmethod
+    def load(cls, path: Path) -> "HolisticExport":
+        """Read a pose-format ``.npz`` export."""
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                missing = [key for key in _REQUIRED if key not in archive.files]
+                if missing:
+                    raise ReadError(path, "", f"missing arrays {missing}; expected a pose-format export with {list(_REQUIRED)}")
+                data = archive["data"]
+                confidence = archive["confidence"]
+                mask = archive["mask"].astype(bool) if "mask" in archive.files else np.zeros(confidence.shape, bool)
+                names = [str(name) for name in archive["point_names"]]
+                dims = archive["dims"]
+                fps = float(archive["fps"]) if "fps" in archive.files else None
+        except (OSError, ValueError) as error:
+            raise ReadError(path, "", f"not a readable .npz ({error})") from None
+        return cls(path, data, confidence, mask, names, dims, fps)
 
     @property
     def num_frames(self) -> int:
@@ -204,6 +224,7 @@ def mediapipe_sequence(
     return wholebody_sequence(path.stem, joints, mask, frames, export.fps, label, str(path))
 
 
+@reader_options(**DEPTH_OPTION_RULES)
 def read_mediapipe(
     path: str | Path,
     *,
@@ -222,8 +243,6 @@ def read_mediapipe(
     """Holistic ``.npz`` exports (a file or a directory of them, one sequence each) as a lazy ``wholebody``
     stream (M=1). Depth options as in ``read_openpose`` (used with ``coordinates="depth"``)."""
     root, files, single = source_files(path, (".npz",), "no .npz exports in the directory")
-    if coordinates not in ("world", "depth"):
-        raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
     source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
     class_names, labels = check_labels(class_names, labels)
 

@@ -30,16 +30,21 @@ from typing import Literal
 
 import numpy as np
 
-from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import DatasetInfo, Sequence
 from jaxshift.skeleton import LAYOUTS
 
 from data_tools.readers.common import (
+    POSITIVE,
     ReadError,
     SourceData,
+    at_least,
     collect,
+    overflows_float32,
     parse_float,
     parse_int,
     read_class_names,
+    reader_options,
+    reader_sequence,
     require_dir,
 )
 
@@ -194,9 +199,9 @@ def _read_body(lines: _Lines, label: str) -> NtuBody:
         values = np.empty((NUM_JOINTS, _JOINT_FIELDS), dtype=np.float64)
         for joint in range(NUM_JOINTS):
             joint_where, joint_tokens = lines.fields(_JOINT_FIELDS, f"joint {joint + 1} of {label}")
-            joint_where = f"{joint_where} ({label}, joint {joint + 1})"
+            joint_where = f"{joint_where} ({label}, joint {joint + 1} {LAYOUTS['ntu'].joint_names[joint]})"
             for column, token in enumerate(joint_tokens[:-1]):
-                values[joint, column] = parse_float(token, path, joint_where, _JOINT_FIELD_NAMES[column])
+                values[joint, column] = parse_float(token, path, joint_where, _JOINT_FIELD_NAMES[column], float32=True)
             state = parse_int(joint_tokens[-1], path, joint_where, "trackingState")
             if state not in (0, 1, 2):
                 raise ReadError(path, joint_where, f"trackingState: expected 0, 1 or 2, got {state}")
@@ -231,7 +236,7 @@ def _joint_block(lines: _Lines) -> np.ndarray | None:
         values = np.array([tokens for _, tokens in block], dtype=np.float64)
     except ValueError:
         return None
-    if not np.isfinite(values).all():
+    if not np.isfinite(values).all() or overflows_float32(values).any():
         return None
     lines.position += NUM_JOINTS
     return values
@@ -362,10 +367,12 @@ def ntu_sequence(
         joints, mask = joints[:, :, indices], mask[:, :, indices]
     elif layout != "ntu":
         raise ValueError(f"layout must be 'ntu' or 'body', got {layout!r}")
-    return make_sequence(
+    return reader_sequence(
         path.stem,
         joints,
         mask,
+        path=path,
+        layout=layout,
         frame_time=np.arange(skeleton.num_frames, dtype=np.float64) / fps,
         label=name.action - 1,
         subject=name.subject,
@@ -376,6 +383,7 @@ def ntu_sequence(
     )
 
 
+@reader_options(max_persons=at_least(1), num_classes=at_least(1), fps=POSITIVE)
 def read_ntu(
     path: str | Path,
     *,
@@ -395,8 +403,6 @@ def read_ntu(
     label_map: class names, one per line (line k = action A(k)); its first ``num_classes`` lines are used.
     num_classes: 60 for NTU RGB+D, 120 for NTU RGB+D 120; an action beyond it is a failure for that file.
     """
-    if layout not in ("ntu", "body"):
-        raise ValueError(f"ntu reader: layout must be 'ntu' or 'body', got {layout!r}")
     root = require_dir(path, "NTU .skeleton files")
     if label_map is not None:
         names = read_class_names(label_map)

@@ -15,9 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxshift.dataset import DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import DatasetInfo, Sequence
+from jaxshift.skeleton import get_layout
 
-from data_tools.readers.common import ReadError, SourceData, collect, load_json, number_array, require_dir
+from data_tools.readers.common import (
+    POSITIVE,
+    ReadError,
+    SourceData,
+    collect,
+    load_json,
+    number_array,
+    reader_options,
+    reader_sequence,
+    require_dir,
+)
 
 NUM_JOINTS = 20
 ACTION_IDS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 8, 9, 11, 12)
@@ -34,6 +45,12 @@ CLASS_NAMES: tuple[str, ...] = (
     "carry",
 )
 _NAME = re.compile(r"a(\d{2})_s(\d{2})_e(\d{2})_v(\d{2})")
+_JOINT_NAMES = get_layout("kinect_v1").joint_names
+
+
+def _joint(index: tuple[int, ...]) -> str:
+    """Index (joint, axis) of one frame's [x, y, z] list -> words for an error message."""
+    return f"joint {index[0]} ({_JOINT_NAMES[index[0]]})" + (f", {'xyz'[index[1]]}" if len(index) > 1 else "")
 
 
 def nw_ucla_sequence(path: str | Path, fps: float | None = None) -> Sequence:
@@ -68,16 +85,18 @@ def nw_ucla_sequence(path: str | Path, fps: float | None = None) -> Sequence:
     if joints is None or joints.shape[1:] != (NUM_JOINTS, 3):
         # Find the first bad frame so the message can name it.
         for frame, points in enumerate(skeletons):
-            array = number_array(points, path, f"skeletons frame {frame}", "joints")
+            array = number_array(points, path, f"skeletons frame {frame}", "joints", _joint)
             if array.shape != (NUM_JOINTS, 3):
                 raise ReadError(path, f"skeletons frame {frame}", f"expected {NUM_JOINTS} joints of [x, y, z], got shape {array.shape}")
         raise ReadError(path, "skeletons", f"expected frames of {NUM_JOINTS} joints of [x, y, z]")
     mask = np.any(joints != 0.0, axis=-1)
     frames = np.arange(len(skeletons), dtype=np.float64)
-    return make_sequence(
+    return reader_sequence(
         path.stem,
         joints[:, None],
         mask[:, None],
+        path=path,
+        layout="kinect_v1",
         frame_time=frames / fps if fps else frames,
         label=label - 1,
         subject=subject,
@@ -87,6 +106,7 @@ def nw_ucla_sequence(path: str | Path, fps: float | None = None) -> Sequence:
     )
 
 
+@reader_options(fps=POSITIVE)
 def read_nw_ucla(path: str | Path, *, fps: float | None = None) -> SourceData:
     """The ``all_sqe`` directory as a lazy ``kinect_v1`` stream, sorted by file name.
 

@@ -14,6 +14,12 @@ writes them in the units of its camera calibration, so the factor must be given:
 ``pose_keypoints_2d`` (pixels) become 3D only through ``data_tools.lift`` with depth images
 (options ``depth``, ``intrinsics``); a 2D-only source without them is an error. ``variant`` forces one.
 
+A malformed frame file costs only itself: in a batch read it is listed in ``SourceData.failures`` by
+file name and the clip keeps it as a frame where nobody was detected (every joint missing), as long as
+at least one frame of the clip is readable; the build's ``preprocess.min_complete_frames`` then decides,
+as for any clip, whether enough complete frames remain. ``openpose_sequence`` without ``bad_frames``
+and ``read_openpose_frame`` raise on a malformed frame instead.
+
 Several people per frame: the main person is chosen by ``keypoints.track_main_person`` (tracks from
 ``person_id`` when OpenPose tracking was on, else nearest-centroid matching; the track with the largest
 summed body size wins), so the same person is kept in every frame.
@@ -30,9 +36,18 @@ import numpy as np
 
 from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData, load_json, number_array, require_dir
+from data_tools.readers.common import (
+    POSITIVE,
+    ReadError,
+    SourceData,
+    load_json,
+    number_array,
+    reader_options,
+    require_dir,
+)
 from data_tools.readers.keypoints import (
     BODY_SIZE,
+    DEPTH_OPTION_RULES,
     LEFT_HIP,
     PELVIS,
     RIGHT_HIP,
@@ -118,7 +133,9 @@ def _read_person(path: Path, index: int, person: Any) -> OpenPosePerson:
 def _keypoints(path: Path, where: str, value: Any, width: int, part: str) -> np.ndarray | None:
     if value is None:
         return None
-    flat = number_array(value, path, where, "keypoints")
+    fields = ("x", "y", "confidence") if width == 3 else ("x", "y", "z", "score")
+    flat = number_array(value, path, where, "keypoints",
+                        lambda index: f"value {index[0]} (keypoint {index[0] // width}, {fields[index[0] % width]})")
     if flat.ndim != 1:
         raise ReadError(path, where, "expected a flat list of numbers")
     if flat.size == 0:
@@ -160,14 +177,61 @@ def openpose_sequence(
     fps: float | None = None,
     gate: float = 1.0,
     label: int = -1,
+    bad_frames: list[tuple[str, str]] | None = None,
 ) -> Sequence:
-    """One directory of OpenPose frames -> a ``wholebody`` Sequence (M=1, the main person)."""
+    """One directory of OpenPose frames -> a ``wholebody`` Sequence (M=1, the main person).
+
+    bad_frames: None raises the ReadError of the first malformed frame; a list receives (file, message)
+    for each malformed frame instead, and the clip keeps that frame with every joint missing (a clip with
+    no readable frame at all is still a ReadError).
+    """
     directory = Path(directory)
     numbered = sequence_frames(directory)
-    frames = [read_openpose_frame(file) for _, file in numbered]
+    bad: list[tuple[str, str]] = []
+    try:
+        sequence = _read_clip(directory, numbered, bad if bad_frames is not None else None, variant, body,
+                              depth, depth_key, scale_3d, min_confidence, fps, gate, label)
+    except ReadError:
+        if bad_frames is not None:
+            bad_frames.extend(bad)
+        raise
+    if bad_frames is not None:
+        kept = len(numbered) - len(bad)
+        bad_frames.extend((file, f"{message}; this frame is left out (its joints missing), clip {directory.name} "
+                           f"keeps its other {kept} of {len(numbered)} frames") for file, message in bad)
+    return sequence
+
+
+def _read_clip(
+    directory: Path,
+    numbered: list[tuple[int, Path]],
+    bad: list[tuple[str, str]] | None,
+    variant: str,
+    body: str,
+    depth: DepthSource | None,
+    depth_key: str | None,
+    scale_3d: float | None,
+    min_confidence: float,
+    fps: float | None,
+    gate: float,
+    label: int,
+) -> Sequence:
+    """``openpose_sequence``'s work; a malformed frame raises when ``bad`` is None, else is recorded there
+    and read as a frame without people."""
+    frames = [_frame_or_empty(file, bad) for _, file in numbered]
     body = _body_format(frames, body)
     use_3d = _use_3d(frames, variant)
     dims = "3d" if use_3d else "2d"
+    for index, frame in enumerate(frames):
+        for person_index, person in enumerate(frame.people):
+            pose = getattr(person, f"pose_{dims}")
+            if pose is not None and len(pose) != BODY_POINTS[body]:
+                error = ReadError(frame.path, f"people[{person_index}].pose_keypoints_{dims}",
+                                  f"expected {BODY_POINTS[body]} keypoints ({body}) like the other frames, got {len(pose)}")
+                frames[index] = _bad_frame(frame.path, error, bad)
+                break
+    if bad is not None and len(bad) == len(frames):
+        raise ReadError(directory, "", f"none of its {len(frames)} frames is readable (each is listed)")
     if use_3d and scale_3d is None:
         raise ReadError(
             directory, "", "has pose_keypoints_3d, whose unit is that of the OpenPose camera calibration; set "
@@ -199,9 +263,6 @@ def openpose_sequence(
         person = frame.people[person_index]
         pose = getattr(person, f"pose_{dims}")
         if pose is not None:
-            if len(pose) != BODY_POINTS[body]:
-                raise ReadError(frame.path, f"people[{person_index}].pose_keypoints_{dims}",
-                                f"expected {BODY_POINTS[body]} keypoints ({body}) like the other frames, got {len(pose)}")
             for target, source in enumerate(_BODY_INDEX[body]):
                 if source >= 0:
                     body_points[frame_index, target] = pose[source, :width]
@@ -220,6 +281,21 @@ def openpose_sequence(
         fill_midpoint(joints, valid, PELVIS, RIGHT_HIP, LEFT_HIP)
     numbers = np.array([number for number, _ in numbered], dtype=np.float64)
     return wholebody_sequence(directory.name, joints, valid, numbers, fps, label, str(directory))
+
+
+def _frame_or_empty(file: Path, bad: list[tuple[str, str]] | None) -> OpenPoseFrame:
+    try:
+        return read_openpose_frame(file)
+    except ReadError as error:
+        return _bad_frame(file, error, bad)
+
+
+def _bad_frame(file: Path, error: ReadError, bad: list[tuple[str, str]] | None) -> OpenPoseFrame:
+    """A frame without people in place of a malformed one (recorded in ``bad``); re-raises without ``bad``."""
+    if bad is None:
+        raise error
+    bad.append((str(file), str(error)))
+    return OpenPoseFrame(path=file, version=None, people=())
 
 
 def _body_format(frames: list[OpenPoseFrame], body: str) -> str:
@@ -253,6 +329,7 @@ def _use_3d(frames: list[OpenPoseFrame], variant: str) -> bool:
     raise ValueError(f"variant must be 'auto', '2d' or '3d', got {variant!r}")
 
 
+@reader_options(**DEPTH_OPTION_RULES, scale_3d=POSITIVE, fps=POSITIVE, gate=POSITIVE)
 def read_openpose(
     path: str | Path,
     *,
@@ -288,12 +365,14 @@ def read_openpose(
         directories, single = sorted(entry for entry in root.iterdir() if entry.is_dir()), False
         if not directories:
             raise ReadError(root, "", "no OpenPose .json frames and no sequence directories")
+    failures: list[tuple[str, str]] = []
 
     def read_sequence(directory: Path, depth_key: str | None, label: int) -> Sequence:
         return openpose_sequence(
             directory, variant=variant, body=body, depth=source, depth_key=depth_key,
             scale_3d=scale_3d, min_confidence=min_confidence, fps=fps, gate=gate, label=label,
+            bad_frames=failures,
         )
 
     return wholebody_batch("openpose", root, directories, single, class_names, labels, read_sequence,
-                           name_of=lambda directory: directory.name)
+                           name_of=lambda directory: directory.name, failures=failures)

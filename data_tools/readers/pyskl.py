@@ -32,11 +32,21 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from jaxshift.dataset import META_FIELDS, DatasetInfo, Sequence, make_sequence, open_dataset
+from jaxshift.dataset import META_FIELDS, DatasetInfo, Sequence, open_dataset
 from jaxshift.files import atomic_write
 from jaxshift.skeleton import LAYOUTS, get_layout
 
-from data_tools.readers.common import ReadError, SourceData, collect, read_class_names
+from data_tools.readers.common import (
+    POSITIVE,
+    ReadError,
+    SourceData,
+    at_least,
+    collect,
+    one_of,
+    read_class_names,
+    reader_options,
+    reader_sequence,
+)
 from data_tools.readers.ntu import _NAME as _NTU_NAME
 
 _ALLOWED_GLOBALS = {
@@ -90,6 +100,11 @@ def _infer_layout(path: Path, num_joints: int) -> str:
     return matches[0]
 
 
+def _numeric(array: np.ndarray) -> bool:
+    """Whether an array holds numbers (bool counts: a 0/1 score is a score)."""
+    return array.dtype == bool or np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
+
+
 def _integer(value: Any) -> int | None:
     if isinstance(value, (bool, np.bool_)):
         return None
@@ -140,6 +155,8 @@ def pyskl_sequence(
     if score is not None:
         if not isinstance(score, np.ndarray) or score.shape != keypoint.shape[:3]:
             raise ReadError(path, f"{where}.keypoint_score", f"expected shape {keypoint.shape[:3]}")
+        if not _numeric(score):
+            raise ReadError(path, f"{where}.keypoint_score", f"expected numbers, got dtype {score.dtype}")
         mask &= np.nan_to_num(score.astype(np.float64), nan=0.0) > 0
     if persons > num_persons:
         extra = mask[num_persons:].any(axis=(1, 2))
@@ -162,16 +179,23 @@ def pyskl_sequence(
             meta[name] = number
     frame_time = annotation.get("frame_time")
     if frame_time is not None:
-        frame_time = np.asarray(frame_time, dtype=np.float64)
+        times = np.asarray(frame_time) if isinstance(frame_time, (np.ndarray, list, tuple)) else None
+        if times is None or not _numeric(times) or times.dtype == bool:
+            found = f"dtype {times.dtype}" if times is not None else type(frame_time).__name__
+            raise ReadError(path, f"{where}.frame_time", f"expected {frames} finite times (numbers), got {found}")
+        frame_time = times.astype(np.float64)
         if frame_time.shape != (frames,) or not np.isfinite(frame_time).all():
             raise ReadError(path, f"{where}.frame_time", f"expected {frames} finite times")
     else:
         frame_time = np.arange(frames, dtype=np.float64) / (fps or 1.0)
     source_file = annotation.get("source_file", str(path))
-    return make_sequence(
+    return reader_sequence(
         frame_dir,
         padded.transpose(1, 0, 2, 3),
         padded_mask.transpose(1, 0, 2),
+        path=path,
+        layout=layout,
+        where=where,
         frame_time=frame_time,
         label=label,
         source_file=str(source_file),
@@ -198,6 +222,7 @@ def _convert_splits(path: Path, split: dict[str, Any]) -> tuple[dict[str, dict[s
     return splits, skipped
 
 
+@reader_options(layout=one_of(sorted(LAYOUTS)), max_persons=at_least(1), fps=POSITIVE)
 def read_pyskl(
     path: str | Path,
     *,
@@ -224,13 +249,19 @@ def read_pyskl(
     if not shapes:
         raise ReadError(path, "annotations", "no annotation has an (M, T, V, C) keypoint array")
     layout = layout or stored.get("layout") or _infer_layout(path, max(shape[2] for shape in shapes))
-    get_layout(layout)
-    num_persons = max_persons or int(stored.get("num_persons", 0)) or max(shape[0] for shape in shapes)
+    if layout not in LAYOUTS:
+        raise ReadError(path, "jaxshift.layout", f"is {layout!r:.40}; expected one of {sorted(LAYOUTS)}")
+    stored_persons = _integer(stored.get("num_persons", 0))
+    if stored_persons is None or stored_persons < 0:
+        raise ReadError(path, "jaxshift.num_persons", f"is {stored.get('num_persons')!r:.40}; expected an integer >= 1")
+    num_persons = max_persons or stored_persons or max(shape[0] for shape in shapes)
     if label_map is not None:
         names = read_class_names(label_map)
     elif class_names is not None:
         names = tuple(class_names)
     elif stored.get("class_names"):
+        if not isinstance(stored["class_names"], (list, tuple)):
+            raise ReadError(path, "jaxshift.class_names", f"expected a list of names, got {type(stored['class_names']).__name__}")
         names = tuple(str(name) for name in stored["class_names"])
     else:
         labels = [_integer(a.get("label")) for a in annotations if isinstance(a, dict)]
