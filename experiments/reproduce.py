@@ -38,6 +38,20 @@ from jaxshift.evaluate import score_checkpoint
 from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
+# The folder that holds the experiments and data_tools packages (the checkout, or site-packages).
+PROJECT_ROOT = CONFIGS.parent.parent
+
+
+def config_path(path: str) -> Path:
+    """A config named in a preset: absolute, relative to the current directory, or else one shipped
+    with jaxshift (relative to PROJECT_ROOT, e.g. data_tools/configs/synth_hrc.yaml), in that order."""
+    candidate = Path(path)
+    if candidate.is_absolute() or candidate.exists():
+        return candidate
+    shipped = PROJECT_ROOT / candidate
+    if shipped.exists():
+        return shipped
+    raise ConfigError(f"config '{path}' is neither in the current directory ({Path.cwd()}) nor shipped ({shipped})")
 
 
 @dataclass(frozen=True)
@@ -53,7 +67,8 @@ class TrainingStage:
 
 @dataclass(frozen=True)
 class ReproduceConfig:
-    """One reproduction preset. Paths are relative to the current directory."""
+    """One reproduction preset. Config paths are resolved by :func:`config_path`; outputs go under
+    the command's ``--out``."""
 
     preset: str
     description: str = ""
@@ -111,22 +126,22 @@ class _Log:
 # Steps
 
 
-def _synthesize(config_path: str, out_dir: Path, resume: bool) -> Path:
+def _synthesize(config_file: str, out_dir: Path, resume: bool) -> Path:
     from data_tools.synthesize import synthesize
     from data_tools.synthetic.generator import SynthConfig
 
-    synth = load_yaml(SynthConfig, config_path)
+    synth = load_yaml(SynthConfig, config_path(config_file))
     path = out_dir / f"{synth.stem}_wholebody.h5"
     if resume and path.exists():
         return path
     return synthesize(synth, out_dir, show_progress=False).path
 
 
-def _build(config_path: str, raw: Path, output: str, overrides: Sequence[str], resume: bool,
+def _build(config_file: str, raw: Path, output: str, overrides: Sequence[str], resume: bool,
            groups: Sequence[str]) -> dict[str, Path]:
     from data_tools.build import build_datasets, load_config
 
-    config = load_config(config_path, [f"source.path={raw}", f"output={output}", f"groups={list(groups)}", *overrides])
+    config = load_config(config_path(config_file), [f"source.path={raw}", f"output={output}", f"groups={list(groups)}", *overrides])
     paths = {group: config.output_path(group) for group in config.groups}
     if not (resume and all(path.exists() for path in paths.values())):
         build_datasets(config, show_progress=False)
@@ -145,7 +160,7 @@ def _train(stage: TrainingStage, group: str, extra: dict[str, Any], run_dir: Pat
     from jaxshift.train import fit, load_train_config
 
     overrides = [stage.overrides, stage.group_overrides.get(group, {}), extra]
-    config = load_train_config(stage.config.replace("{group}", group), overrides)
+    config = load_train_config(config_path(stage.config.replace("{group}", group)), overrides)
     summary_path = run_dir / "summary.json"
     finished = summary_path.exists() and json.loads(summary_path.read_text()).get("status") == "completed"
     if not (resume and finished):

@@ -23,17 +23,29 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("preset", ["smoke", "quick", "full"])
-def test_presets_name_existing_configs_that_load(preset, monkeypatch) -> None:
-    monkeypatch.chdir(ROOT)
+def test_presets_name_existing_configs_that_load_from_any_folder(preset, monkeypatch, tmp_path) -> None:
+    monkeypatch.chdir(tmp_path)  # not the checkout: shipped configs must still be found
     config, path = reproduce.load_preset(preset)
     assert config.preset == preset and path.exists()
     for name in (config.synth_hrc, config.synth_pretrain, config.hrc_build, config.pretrain_build):
-        assert Path(name).exists(), name
+        assert reproduce.config_path(name) == ROOT / name, name
     for stage in (config.pretrain, config.finetune):
         for group in config.groups:
-            train_config = load_train_config(stage.config.replace("{group}", group), [stage.overrides])
+            found = reproduce.config_path(stage.config.replace("{group}", group))
+            train_config = load_train_config(found, [stage.overrides])
             assert train_config.data.path.endswith(f"_{group}.h5")
     assert set(config.groups) == set(thesis.NETWORKS)
+
+
+def test_a_config_in_the_current_folder_comes_first_and_a_missing_one_names_both_places(
+        monkeypatch, tmp_path) -> None:
+    monkeypatch.chdir(tmp_path)
+    own = tmp_path / "data_tools" / "configs" / "synth_hrc.yaml"
+    own.parent.mkdir(parents=True)
+    own.write_text("world: hrc\n")
+    assert reproduce.config_path("data_tools/configs/synth_hrc.yaml") == Path("data_tools/configs/synth_hrc.yaml")
+    with pytest.raises(ConfigError, match="'mine.yaml' is neither in the current directory .* nor shipped"):
+        reproduce.config_path("mine.yaml")
 
 
 def test_bad_presets_and_non_empty_output_are_refused(tmp_path) -> None:
