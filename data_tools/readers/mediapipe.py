@@ -179,21 +179,27 @@ def _hand_to_world(
     return result, valid
 
 
-def mediapipe_sequence(
-    path: str | Path,
+def holistic_image_points(export: HolisticExport, person: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image landmarks (pixels) of ``person`` (T,) in ``wholebody`` order: uv (T, 39, 2), valid (T, 39).
+    Neck and pelvis are left invalid: they are midpoints, filled by the caller in its own space."""
+    body, body_valid = export.points(POSE, BODY_NAMES, person)
+    left = export.points(HANDS["left"], HAND_NAMES, person)
+    right = export.points(HANDS["right"], HAND_NAMES, person)
+    return assemble_wholebody(body[..., :2], body_valid, left[0][..., :2], left[1], right[0][..., :2], right[1])
+
+
+def holistic_wholebody(
+    export: HolisticExport,
+    person: np.ndarray,
     *,
     coordinates: Literal["world", "depth"] = "world",
     hands: Literal["scaled", "missing"] = "scaled",
     depth: Any = None,
     depth_key: str | None = None,
-    label: int = -1,
-) -> Sequence:
-    """One Holistic export -> a ``wholebody`` Sequence (M=1); frame_time from the export's fps."""
-    path = Path(path)
-    export = HolisticExport(path)
-    if not export.has(POSE):
-        raise ReadError(path, "point_names", f"no {POSE} points; expected a MediaPipe Holistic export")
-    person = _main_person(export)
+) -> tuple[np.ndarray, np.ndarray]:
+    """The landmarks of ``person`` (T,) mapped to ``wholebody`` (module docstring): joints (T, 39, 3)
+    metres and mask (T, 39)."""
+    path = export.path
     if coordinates == "world":
         if not export.has(WORLD):
             raise ReadError(path, "point_names", f"no {WORLD}: this export has only image landmarks; read it with "
@@ -208,18 +214,33 @@ def mediapipe_sequence(
             left = right = (np.zeros((export.num_frames, 21, 3)), np.zeros((export.num_frames, 21), dtype=bool))
         else:
             raise ValueError(f"hands must be 'scaled' or 'missing', got {hands!r}")
-        joints, mask = assemble_wholebody(body, body_valid, *left, *right)
-    elif coordinates == "depth":
+        return assemble_wholebody(body, body_valid, *left, *right)
+    if coordinates == "depth":
         if depth is None:
             raise need_depth(path, "MediaPipe image landmarks")
-        body, body_valid = export.points(POSE, BODY_NAMES, person)
-        left = export.points(HANDS["left"], HAND_NAMES, person)
-        right = export.points(HANDS["right"], HAND_NAMES, person)
-        uv, valid = assemble_wholebody(body[..., :2], body_valid, left[0][..., :2], left[1], right[0][..., :2], right[1])
+        uv, valid = holistic_image_points(export, person)
         joints, mask = lift_wholebody(uv, valid, depth, depth_key, str(path))
         fill_neck_and_pelvis(joints, mask)
-    else:
-        raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
+        return joints, mask
+    raise ValueError(f"coordinates must be 'world' or 'depth', got {coordinates!r}")
+
+
+def mediapipe_sequence(
+    path: str | Path,
+    *,
+    coordinates: Literal["world", "depth"] = "world",
+    hands: Literal["scaled", "missing"] = "scaled",
+    depth: Any = None,
+    depth_key: str | None = None,
+    label: int = -1,
+) -> Sequence:
+    """One Holistic export -> a ``wholebody`` Sequence (M=1); frame_time from the export's fps."""
+    path = Path(path)
+    export = HolisticExport.load(path)
+    if not export.has(POSE):
+        raise ReadError(path, "point_names", f"no {POSE} points; expected a MediaPipe Holistic export")
+    person = _main_person(export)
+    joints, mask = holistic_wholebody(export, person, coordinates=coordinates, hands=hands, depth=depth, depth_key=depth_key)
     frames = np.arange(export.num_frames, dtype=np.float64)
     return wholebody_sequence(path.stem, joints, mask, frames, export.fps, label, str(path))
 
