@@ -17,9 +17,10 @@ import dataclasses
 import types
 import typing
 from pathlib import Path
-from typing import Any, Iterable, Literal, TypeVar, get_args, get_origin, get_type_hints
+from typing import Any, Callable, Iterable, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
+from yaml.constructor import SafeConstructor
 
 T = TypeVar("T")
 
@@ -158,36 +159,61 @@ def build(cls: type[T], data: dict, *, source: str = "<config>") -> T:
     return _build(cls, data, _Source(source), ())
 
 
-def _key_lines(node: yaml.Node, path: tuple[str, ...], lines: dict[tuple[str, ...], int]) -> None:
+def _index_keys(node: yaml.Node, path: tuple[str, ...], lines: dict[tuple[str, ...], int],
+                keys: SafeConstructor, where: Callable[[int | None], str]) -> None:
+    """Record the line of every key path and refuse a key given twice in one mapping (YAML itself
+    would keep the last value without a word)."""
     lines.setdefault(path, node.start_mark.line + 1)
     if isinstance(node, yaml.MappingNode):
+        first_lines: dict[Any, int] = {}
         for key_node, value_node in node.value:
             child = path + (str(key_node.value),)
-            lines[child] = key_node.start_mark.line + 1
-            _key_lines(value_node, child, lines)
+            line = key_node.start_mark.line + 1
+            # Keys compare as constructed values, as the loaded dict would (`1` and `0x1` are one key);
+            # merge keys (`<<: *anchor`) may be overridden by design.
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                key = keys.construct_object(key_node)
+                if key in first_lines:
+                    raise ConfigError(
+                        f"{where(line)}: duplicate key '{'.'.join(child)}' (first at line {first_lines[key]}); "
+                        "a key may appear only once in a mapping"
+                    )
+                first_lines[key] = line
+            lines[child] = line
+            _index_keys(value_node, child, lines, keys, where)
     elif isinstance(node, yaml.SequenceNode):
         for index, item in enumerate(node.value):
-            _key_lines(item, path + (str(index),), lines)
+            _index_keys(item, path + (str(index),), lines, keys, where)
+
+
+def _load_text(text: str, where: Callable[[int | None], str]) -> tuple[Any, dict[tuple[str, ...], int]]:
+    """Parse YAML text; returns the data and the line of every key path. ``where(line)`` names the
+    source (and the line, when known) in error messages."""
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        lines: dict[tuple[str, ...], int] = {}
+        if node is not None:
+            _index_keys(node, (), lines, SafeConstructor(), where)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        raise ConfigError(f"{where(line)}: not valid YAML: {getattr(error, 'problem', None) or error}") from None
+    return data, lines
 
 
 def read_yaml(path: str | Path) -> tuple[Any, dict[tuple[str, ...], int]]:
-    """Parse a YAML file; returns the data and the line number of every key path."""
+    """Parse a YAML file; returns the data and the line number of every key path.
+
+    A key given twice in one mapping is a ConfigError naming both lines."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as error:
         raise ConfigError(f"{path}: cannot read config: {error.strerror}") from None
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{line}: not valid YAML: {getattr(error, 'problem', error)}") from None
-    lines: dict[tuple[str, ...], int] = {}
-    if node is not None:
-        _key_lines(node, (), lines)
-    return data, lines
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {error.start}: {error.reason})") from None
+    return _load_text(text, lambda line: f"{path}:{line}" if line is not None else str(path))
 
 
 def load_yaml(cls: type[T], path: str | Path, overrides: dict | None = None) -> T:
@@ -237,7 +263,7 @@ def parse_override(text: str) -> dict:
     if "=" not in text:
         raise ConfigError(f"override '{text}': expected KEY=VALUE, e.g. optim.lr=0.05")
     key, raw = text.split("=", 1)
-    value = yaml.safe_load(raw) if raw else None
+    value = _load_text(raw, lambda line: f"override '{text}'")[0] if raw else None
     result: dict = {}
     cursor = result
     parts = key.strip().split(".")
