@@ -9,6 +9,11 @@ into a dense array ``x: (N, M, T, V, C)`` float32 (the model's input layout) and
 * any other NaN, a missing joint of a present person, unequal T, or a label outside the class list
   is a :class:`DataError` naming the file, the sample and, where it applies, the frame/person/joint.
 
+``stream`` picks the input stream (:func:`jaxshift.skeleton.input_stream`: joint, bone, joint_motion,
+bone_motion), computed from the dataset layout's bones once, when the subset is loaded; an absent
+person stays zero in every stream. Augmentation in the train step then acts on the stream: rotation
+and scale commute with bones and motions, a temporal crop resamples the stream itself.
+
 Batches: the order of epoch ``e`` is a permutation drawn from ``(seed, e)`` alone, so a resumed run
 sees exactly the batches an uninterrupted one would. ``drop_last`` drops the final partial training
 batch like the reference's ``DataLoader(drop_last=True)``; evaluation batches are padded to a full
@@ -21,11 +26,12 @@ import queue
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterator, Literal, Sequence
 
 import numpy as np
 
 from jaxshift.dataset import Dataset, DatasetError, DatasetInfo, open_dataset
+from jaxshift.skeleton import INPUT_STREAMS, get_layout, input_stream
 
 BUILD_HINT = "build the dataset with data_tools.build (python -m data_tools.build CONFIG.yaml)"
 
@@ -41,6 +47,7 @@ class DataConfig:
     path: group dataset file (e.g. data/hrc_body.h5); split: the ``splits/<name>`` to use; the
     train/val subsets are that split's values for training and for validation.
     prefetch: batches prepared ahead of the train step on a background thread (0 = none).
+    stream: the input stream the network sees: joint, bone, joint_motion or bone_motion.
     """
 
     path: str
@@ -51,8 +58,11 @@ class DataConfig:
     val_batch_size: int = 64
     drop_last: bool = True
     prefetch: int = 2
+    stream: Literal["joint", "bone", "joint_motion", "bone_motion"] = "joint"
 
     def __post_init__(self) -> None:
+        if self.stream not in INPUT_STREAMS:
+            raise ValueError(f"stream must be one of {', '.join(INPUT_STREAMS)}, got {self.stream!r}")
         if self.batch_size < 1 or self.val_batch_size < 1:
             raise ValueError(f"batch sizes must be >= 1, got batch_size={self.batch_size}, "
                              f"val_batch_size={self.val_batch_size}")
@@ -134,8 +144,10 @@ def _zero_absent_persons(path: Path, sample_ids: np.ndarray, joints: np.ndarray,
     return np.where(absent_person[:, None, :, None, None], np.float32(0.0), joints).astype(np.float32)
 
 
-def load_subset(dataset: Dataset, split: str, subset: str) -> ArraySubset:
-    """The samples that ``split`` assigns to ``subset``, as dense model input."""
+def load_subset(dataset: Dataset, split: str, subset: str, stream: str = "joint") -> ArraySubset:
+    """The samples that ``split`` assigns to ``subset``, as dense model input in ``stream``."""
+    if stream not in INPUT_STREAMS:
+        raise DataError(f"{dataset.path}: unknown input stream '{stream}'; streams are: {', '.join(INPUT_STREAMS)}")
     indices = dataset.split_indices(split, subset)
     if len(indices) == 0:
         values = sorted(set(dataset.splits[split].tolist()) - {""})
@@ -156,14 +168,17 @@ def load_subset(dataset: Dataset, split: str, subset: str) -> ArraySubset:
     joints, mask = _dense_joints(dataset, indices, frames)
     joints = _zero_absent_persons(dataset.path, sample_ids, joints, mask)
     x = np.ascontiguousarray(joints.transpose(0, 2, 1, 3, 4))  # (N, T, M, V, C) -> (N, M, T, V, C)
+    if stream != "joint":
+        # After the checks a present person is complete, so only absent persons are unobserved: zero.
+        x, _ = input_stream(x, get_layout(dataset.info.layout), stream, mask.transpose(0, 2, 1, 3), fill=0.0)
     return ArraySubset(name=subset, x=x, labels=labels.astype(np.int32), sample_ids=sample_ids)
 
 
 def load_training_data(config: DataConfig) -> tuple[DatasetInfo, ArraySubset, ArraySubset]:
     """(info, train, val) for ``config``; every problem with the file is raised here, before training."""
     with open_dataset(config.path) as dataset:
-        train = load_subset(dataset, config.split, config.train_subset)
-        val = load_subset(dataset, config.split, config.val_subset)
+        train = load_subset(dataset, config.split, config.train_subset, config.stream)
+        val = load_subset(dataset, config.split, config.val_subset, config.stream)
         info = dataset.info
     if train.x.shape[2] != val.x.shape[2]:
         raise DataError(f"{config.path}: train T={train.x.shape[2]} but val T={val.x.shape[2]}: {BUILD_HINT}")

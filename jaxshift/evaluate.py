@@ -159,6 +159,11 @@ class Metrics:
     confusion: (K, K) int64, rows = true class, columns = predicted class.
     per_class_accuracy: (K,) float64, recall of each class; NaN for a class with no sample.
     mean_class_accuracy: mean of per_class_accuracy over the classes that have samples.
+
+    Per class, from the confusion matrix (:attr:`support`, :attr:`precision`, :attr:`recall`,
+    :attr:`f1`): precision is NaN for a class never predicted, recall for a class with no sample;
+    F1 = 2 TP / (2 TP + FP + FN), so it is 0 (not NaN) for a class that has samples but is never
+    predicted, and NaN only for a class that is neither.
     """
 
     num_samples: int
@@ -177,6 +182,27 @@ class Metrics:
             raise KeyError(f"top-{k} was not computed; computed: {sorted(self.topk)}")
         return self.topk[k]
 
+    @property
+    def support(self) -> np.ndarray:
+        """(K,) int64 samples per true class."""
+        return self.confusion.sum(axis=1)
+
+    @property
+    def precision(self) -> np.ndarray:
+        """(K,) float64 TP / predicted, NaN for a class never predicted."""
+        return _ratio(np.diag(self.confusion), self.confusion.sum(axis=0))
+
+    @property
+    def recall(self) -> np.ndarray:
+        """(K,) float64 TP / support, NaN for a class with no sample (= per_class_accuracy)."""
+        return _ratio(np.diag(self.confusion), self.support)
+
+    @property
+    def f1(self) -> np.ndarray:
+        """(K,) float64 2 TP / (2 TP + FP + FN), NaN for a class neither present nor predicted."""
+        hits = np.diag(self.confusion)
+        return _ratio(2 * hits, self.confusion.sum(axis=0) + self.support)
+
     def to_dict(self) -> dict[str, Any]:
         def clean(value: float) -> float | None:
             return None if np.isnan(value) else float(value)
@@ -188,9 +214,21 @@ class Metrics:
             "per_class_accuracy": {
                 name: clean(value) for name, value in zip(self.class_names, self.per_class_accuracy)
             },
+            "per_class": {
+                name: {"support": int(support), "precision": clean(precision), "recall": clean(recall), "f1": clean(f1)}
+                for name, support, precision, recall, f1 in zip(
+                    self.class_names, self.support, self.precision, self.recall, self.f1
+                )
+            },
             "confusion": self.confusion.tolist(),
             "class_names": list(self.class_names),
         }
+
+
+def _ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
+    """numerator / denominator elementwise, NaN where the denominator is 0."""
+    numerator, denominator = np.asarray(numerator, np.float64), np.asarray(denominator, np.float64)
+    return np.divide(numerator, denominator, out=np.full(numerator.shape, np.nan), where=denominator > 0)
 
 
 def compute_metrics(scores: Scores, topk: Sequence[int] = DEFAULT_TOPK) -> Metrics:
@@ -280,6 +318,40 @@ def write_metrics_json(metrics: Metrics, path: str | Path) -> Path:
     return path
 
 
+PER_CLASS_COLUMNS: tuple[str, ...] = ("class", "support", "precision", "recall", "f1")
+
+
+def per_class_rows(metrics: Metrics) -> list[tuple[str, int, float, float, float]]:
+    """One (class, support, precision, recall, f1) row per class, in label order."""
+    return [
+        (name, int(support), float(precision), float(recall), float(f1))
+        for name, support, precision, recall, f1 in zip(
+            metrics.class_names, metrics.support, metrics.precision, metrics.recall, metrics.f1
+        )
+    ]
+
+
+def write_per_class_csv(metrics: Metrics, path: str | Path) -> Path:
+    """class, support, precision, recall, f1 (fractions, 6 digits; empty where undefined)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(PER_CLASS_COLUMNS)
+        for name, support, *values in per_class_rows(metrics):
+            writer.writerow([name, support] + ["" if np.isnan(value) else f"{value:.6f}" for value in values])
+    return path
+
+
+def per_class_markdown(metrics: Metrics) -> list[str]:
+    """The per-class table as Markdown lines, precision/recall/F1 in percent ("–" where undefined)."""
+    lines = ["| class | support | precision % | recall % | F1 % |", "|---|---:|---:|---:|---:|"]
+    for name, support, *values in per_class_rows(metrics):
+        cells = ["–" if np.isnan(value) else f"{100.0 * value:.2f}" for value in values]
+        lines.append(f"| {name} | {support} | " + " | ".join(cells) + " |")
+    return lines
+
+
 # ----------------------------------------------------------------------------------------------
 # Scoring a trained network
 
@@ -334,13 +406,16 @@ def score_checkpoint(
     subset: str | None = None,
     batch_size: int = 64,
     name: str | None = None,
+    stream: str | None = None,
 ) -> Scores:
     """Scores of a checkpoint on a group dataset: all samples (``split=None``) or the samples that
     ``splits/<split>`` assigns to ``subset`` (e.g. split="subjects", subset="val").
 
     The checkpoint's class names (``meta["class_names"]``) and joint layout (``meta["layout"]``),
     when recorded, must match the dataset's: scores in a different label space would fuse silently
-    into nonsense.
+    into nonsense. The dataset is read in the input stream the checkpoint was trained on
+    (:func:`checkpoint_stream`); ``stream``, when given, states what the caller means to feed and is
+    refused unless it is that stream.
     """
     from jaxshift import checkpoint
     from jaxshift.data import load_subset
@@ -354,19 +429,36 @@ def score_checkpoint(
         )
     loaded = checkpoint.load(checkpoint_path)
     model_config = checkpoint.model_config(loaded)
+    trained_on = checkpoint_stream(loaded.meta)
+    if stream is not None and stream != trained_on:
+        raise ScoresError(
+            f"{checkpoint_path}: the network was trained on the '{trained_on}' input stream and cannot score "
+            f"'{stream}' input; score it with stream='{trained_on}' (or leave stream unset)"
+        )
     with open_dataset(dataset_path) as dataset:
         info = dataset.info
         _check_checkpoint_matches(loaded.meta, model_config, info, checkpoint_path, dataset_path)
         if split is None:
             # The loader selects by split; every sample is the subset "all" of a split made here.
             everything = dataclasses.replace(dataset, splits={"all": np.full(len(dataset), "all")})
-            arrays = load_subset(everything, "all", "all")
+            arrays = load_subset(everything, "all", "all", trained_on)
         else:
-            arrays = load_subset(dataset, split, subset)
+            arrays = load_subset(dataset, split, subset, trained_on)
     return score_arrays(
         model_config, loaded.params, loaded.state, arrays.x, arrays.labels, arrays.sample_ids, info.class_names,
         batch_size=batch_size, name=name if name is not None else checkpoint_path.parent.name or checkpoint_path.stem,
     )
+
+
+def checkpoint_stream(meta: dict) -> str:
+    """The input stream a checkpoint was trained on (``meta["stream"]``). A checkpoint written before
+    streams were recorded has none; every network then trained on joints, so that is its stream."""
+    from jaxshift.skeleton import INPUT_STREAMS
+
+    stream = meta.get("stream", "joint")
+    if stream not in INPUT_STREAMS:
+        raise ScoresError(f"checkpoint meta names input stream {stream!r}; known streams: {', '.join(INPUT_STREAMS)}")
+    return str(stream)
 
 
 def _check_checkpoint_matches(meta: dict, model_config: Any, info: Any, checkpoint_path: Path, dataset_path: Path) -> None:

@@ -20,8 +20,9 @@ joint group by :func:`preprocess`, which chains the steps in this order:
    so the hands keep their orientation relative to the body.
 5. :func:`select_group`: the group's joints, as a sequence of the group's own layout.
 
-The bone and motion streams of the original Shift-GCN are :func:`bone_stream` and
-:func:`motion_stream`; they act on plain arrays so the training loader can apply them per batch.
+The bone and motion streams of the original Shift-GCN are not preprocessing steps: they are
+:func:`jaxshift.skeleton.input_stream`, applied where training, evaluation and live recognition load
+their arrays.
 """
 
 from __future__ import annotations
@@ -438,25 +439,6 @@ def ntu_pre_normalize(
         joints = np.einsum("ij,tmvj->tmvi", rotation, joints)
     joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
     return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
-
-
-# ---------------------------------------------------------------------------------------- streams
-
-
-def bone_stream(x: np.ndarray, parents: np.ndarray) -> np.ndarray:
-    """x: (..., V, C) -> bone[..., v, :] = x[..., v, :] - x[..., parents[v], :]; the root (its own
-    parent) gets 0, like the original's self-paired joint."""
-    return x - x[..., np.asarray(parents), :]
-
-
-def motion_stream(x: np.ndarray, *, time_axis: int = -3) -> np.ndarray:
-    """x: (..., T, V, C) -> m[t] = x[t+1] - x[t] along ``time_axis``, and m[T-1] = 0."""
-    x = np.asarray(x)
-    axis = time_axis % x.ndim
-    difference = np.diff(x, axis=axis)
-    zero_shape = list(x.shape)
-    zero_shape[axis] = 1
-    return np.concatenate([difference, np.zeros(zero_shape, dtype=x.dtype)], axis=axis)
 
 
 # --------------------------------------------------------------------------------------- pipeline

@@ -242,3 +242,55 @@ def get_layout(name: str) -> Layout:
         return LAYOUTS[name]
     except KeyError:
         raise KeyError(f"unknown joint layout '{name}'; known layouts: {', '.join(sorted(LAYOUTS))}") from None
+
+
+# ------------------------------------------------------------------------------------ input streams
+
+# The four input streams of Shift-GCN (and PYSKL / MMAction2's j, b, jm, bm), one network each.
+INPUT_STREAMS: tuple[str, ...] = ("joint", "bone", "joint_motion", "bone_motion")
+
+
+def input_stream(
+    x: np.ndarray,
+    layout: Layout,
+    name: str,
+    mask: np.ndarray | None = None,
+    *,
+    fill: float = float("nan"),
+) -> tuple[np.ndarray, np.ndarray]:
+    """One input stream of joint coordinates, and where it is observed.
+
+    x: (..., T, V, C) joint coordinates in ``layout`` (any C); mask: (..., T, V) bool, True where
+    the joint is observed (None: everything finite is). Returns ``(stream, observed)`` of the same
+    shapes, with ``fill`` wherever ``observed`` is False.
+
+    - joint: x itself.
+    - bone: ``x[v] - x[parent(v)]`` (the original's gen_bone_data pairs), the root's bone 0;
+      missing when either end is missing.
+    - joint_motion / bone_motion: ``s[t] = s'[t+1] - s'[t]`` of the joint / bone stream, the last
+      frame 0 (the original's gen_motion_data); missing when either frame is missing, and the last
+      frame's zero is observed where that frame is.
+    """
+    if name not in INPUT_STREAMS:
+        raise ValueError(f"unknown input stream '{name}'; streams are: {', '.join(INPUT_STREAMS)}")
+    x = np.asarray(x)
+    if x.ndim < 3 or x.shape[-2] != layout.num_joints:
+        raise ValueError(
+            f"input stream '{name}': x must be (..., T, V={layout.num_joints}, C) for layout '{layout.name}', "
+            f"got {x.shape}"
+        )
+    if mask is None:
+        mask = np.isfinite(x).all(axis=-1)
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != x.shape[:-1]:
+        raise ValueError(f"input stream '{name}': mask must be {x.shape[:-1]} (x without C), got {mask.shape}")
+    values, observed = x, mask
+    if name in ("bone", "bone_motion"):
+        parents = layout.parents()
+        values = values - values[..., parents, :]
+        observed = observed & observed[..., parents]
+    if name in ("joint_motion", "bone_motion"):
+        values = np.concatenate([np.diff(values, axis=-3), np.zeros_like(values[..., -1:, :, :])], axis=-3)
+        observed = np.concatenate([observed[..., 1:, :] & observed[..., :-1, :], observed[..., -1:, :]], axis=-2)
+    stream = np.where(observed[..., None], values, np.asarray(fill, dtype=x.dtype)).astype(x.dtype, copy=False)
+    return stream, observed

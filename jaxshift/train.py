@@ -410,6 +410,7 @@ def _meta(prepared: _Prepared, *, epoch: int, step: int, val: dict, extra: dict 
         "learnable_blocks": list(prepared.learnable_blocks) if prepared.learnable_blocks else None,
         "dataset": config.data.path,
         "split": config.data.split,
+        "stream": config.data.stream,
         "train_config": to_dict(config),
         **(extra or {}),
     }

@@ -11,13 +11,11 @@ from jaxshift.preprocess import (
     PreprocessError,
     _rotation_onto,
     body_axes,
-    bone_stream,
     complete_frames,
     drop_incomplete_frames,
     group_indices,
     group_layout,
     main_persons,
-    motion_stream,
     ntu_pre_normalize,
     preprocess,
     resample,
@@ -243,19 +241,6 @@ def test_ntu_pre_normalisation_needs_its_axis_joints():
         ntu_pre_normalize(_sequence(joints), NTU)
     with pytest.raises(PreprocessError, match="NTU pre-normalisation"):
         ntu_pre_normalize(_sequence(np.zeros((2, 1, 39, 3))), WHOLEBODY)
-
-
-def test_bone_and_motion_streams():
-    x = np.random.default_rng(13).normal(size=(2, 1, 5, 39, 3))
-    parents = WHOLEBODY.parents()
-    bones = bone_stream(x, parents)
-    np.testing.assert_array_equal(bones[..., WHOLEBODY.root, :], 0.0)
-    wrist = WHOLEBODY.index("left_hand_wrist")
-    np.testing.assert_array_equal(bones[..., wrist, :], x[..., wrist, :] - x[..., WHOLEBODY.index("left_wrist"), :])
-    motion = motion_stream(x)
-    np.testing.assert_array_equal(motion[:, :, :-1], x[:, :, 1:] - x[:, :, :-1])
-    np.testing.assert_array_equal(motion[:, :, -1], 0.0)
-    assert motion.shape == x.shape
 
 
 def test_preprocess_config_rejects_nonsense():
