@@ -5,7 +5,8 @@
     python -m experiments.pretrain CONFIG.yaml --run-dir runs/pretrain_body --resume   # after Ctrl-C / a crash
 
 The run folder gets config.yaml, metrics.jsonl, best.ckpt, last.ckpt and summary.json
-(jaxshift.train.fit). Exit status 2 for a config/data problem found before training, 3 when the
+(jaxshift.train.fit), and learning_curves.png (loss and top-1 per epoch) when matplotlib is installed,
+also after a divergence or an interruption. Exit status 2 for a config/data problem found before training, 3 when the
 loss diverged, 130 when interrupted (resume with --resume).
 """
 
@@ -17,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from jaxshift import plots
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError
 from jaxshift.dataset import DatasetError
@@ -34,6 +36,13 @@ def parser(description: str) -> argparse.ArgumentParser:
     return cli
 
 
+def _learning_curves(run_dir: Path) -> Path | None:
+    """The run's learning_curves.png, written by the process that writes the run's files (process 0)."""
+    import jax
+
+    return plots.save_learning_curves(run_dir) if jax.process_index() == 0 else None
+
+
 def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool) -> int:
     configure_host_memory()
     args = parser(description).parse_args(argv)
@@ -46,16 +55,20 @@ def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool)
     except (ConfigError, DatasetError, CheckpointError, TrainingError) as error:
         if isinstance(error, TrainingDiverged):
             print(f"error: {error}", file=sys.stderr)
+            _learning_curves(run_dir)
             return 3
         print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"\ninterrupted; continue with: --run-dir {run_dir} --resume", file=sys.stderr)
+        _learning_curves(run_dir)
         return 130
+    curves = _learning_curves(run_dir)
     summary = json.loads(result.summary_path.read_text())
     rate = summary.get("train_samples_per_s")
     print(f"best val top1 {result.best_val_top1:.2f}% (epoch {result.best_epoch}), last {result.last_val_top1:.2f}%"
-          + (f", {rate:.1f} train samples/s" if rate is not None else "") + f"; {run_dir}")
+          + (f", {rate:.1f} train samples/s" if rate is not None else "") + f"; {run_dir}"
+          + (f" (curves: {curves.name})" if curves is not None else ""))
     return 0
 
 

@@ -1,10 +1,12 @@
-"""Confusion matrices as CSV (always) and PNG with class names (when matplotlib, the optional
-``plots`` extra, is installed; otherwise one notice line and no PNG)."""
+"""Confusion matrices as CSV (always) and PNG with class names, and a training run's learning
+curves as PNG (when matplotlib, the optional ``plots`` extra, is installed; otherwise one notice
+line and no PNG)."""
 
 from __future__ import annotations
 
 import csv
 import importlib
+import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +15,7 @@ from typing import IO, Sequence
 import numpy as np
 
 MATPLOTLIB_NOTICE = "matplotlib is not installed: confusion-matrix PNGs skipped, CSVs written (pip install 'jaxshift[plots]')"
+CURVES_NOTICE = "matplotlib is not installed: learning-curve PNG skipped, metrics.jsonl has the numbers (pip install 'jaxshift[plots]')"
 
 
 @dataclass(frozen=True)
@@ -106,3 +109,72 @@ def save_confusion(
         stream = notice_stream if notice_stream is not None else sys.stderr
         stream.write(MATPLOTLIB_NOTICE + "\n")
     return ConfusionFiles(csv_path, png_path)
+
+
+# ---------------------------------------------------------------------------------- learning curves
+
+# (metric key in metrics.jsonl, legend label), per panel: loss, then top-1.
+_CURVES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    ("loss", (("train_loss", "train"), ("val_loss", "validation"))),
+    ("top-1 %", (("train_top1", "train"), ("val_top1", "validation"))),
+)
+
+
+def read_metrics_jsonl(path: str | Path) -> list[dict]:
+    """The epoch records of a run's ``metrics.jsonl``; a line that is not JSON is an error naming it."""
+    path = Path(path)
+    records = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{path}:{number}: not a JSON line ({error.msg})") from None
+        if "epoch" not in records[-1]:
+            raise ValueError(f"{path}:{number}: an epoch record needs an 'epoch' key")
+    return records
+
+
+def plot_learning_curves(metrics_path: str | Path, path: str | Path, *, title: str = "") -> Path | None:
+    """Loss and top-1 per epoch (train and validation) from ``metrics_path`` (a run's metrics.jsonl)
+    as a two-panel PNG at ``path``; None when matplotlib is missing."""
+    records = read_metrics_jsonl(metrics_path)
+    if not records:
+        raise ValueError(f"{metrics_path}: no epoch records to plot")
+    plt = _pyplot()
+    if plt is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    epochs = [record["epoch"] for record in records]
+    figure, panels = plt.subplots(1, 2, figsize=(10.0, 4.0))
+    try:
+        for axes, (ylabel, series) in zip(panels, _CURVES):
+            for key, label in series:
+                values = [record.get(key, np.nan) for record in records]
+                axes.plot(epochs, values, marker="o" if len(epochs) < 30 else None, label=label)
+            axes.set_xlabel("epoch")
+            axes.set_ylabel(ylabel)
+            axes.grid(True, alpha=0.3)
+            axes.legend()
+        if title:
+            figure.suptitle(title)
+        figure.tight_layout()
+        figure.savefig(path, dpi=120)
+    finally:
+        plt.close(figure)
+    return path
+
+
+def save_learning_curves(run_dir: str | Path, *, notice_stream: IO[str] | None = None) -> Path | None:
+    """``run_dir``/learning_curves.png from ``run_dir``/metrics.jsonl, or one notice line (stderr)
+    when matplotlib is missing. None as well when the run has no epoch records yet."""
+    run_dir = Path(run_dir)
+    metrics_path = run_dir / "metrics.jsonl"
+    if not metrics_path.exists() or not read_metrics_jsonl(metrics_path):
+        return None
+    png = plot_learning_curves(metrics_path, run_dir / "learning_curves.png", title=run_dir.name)
+    if png is None:
+        (notice_stream if notice_stream is not None else sys.stderr).write(CURVES_NOTICE + "\n")
+    return png

@@ -53,6 +53,15 @@ def test_metrics_hand_computed() -> None:
     assert metrics.mean_class_accuracy == pytest.approx(0.125)
     # The tie rule of top-k is argmax's: top-1 hits are exactly the confusion diagonal.
     assert metrics.top1 * metrics.num_samples == np.trace(metrics.confusion)
+    # Per class: predicted A 3 times (1 right), B once, C once, D never; supports 2, 1, 1, 1.
+    np.testing.assert_array_equal(metrics.support, [2, 1, 1, 1])
+    np.testing.assert_allclose(metrics.precision, [1 / 3, 0.0, 0.0, np.nan])
+    np.testing.assert_allclose(metrics.recall, [0.5, 0.0, 0.0, 0.0])
+    # F1 = 2 TP / (2 TP + FP + FN): A = 2 / (2 + 2 + 1); D has a sample but no prediction: 0, not NaN.
+    np.testing.assert_allclose(metrics.f1, [0.4, 0.0, 0.0, 0.0])
+    assert metrics.to_dict()["per_class"]["A"] == {"support": 2, "precision": pytest.approx(1 / 3), "recall": 0.5,
+                                                   "f1": pytest.approx(0.4)}
+    assert metrics.to_dict()["per_class"]["D"]["precision"] is None
 
 
 def test_per_class_accuracy_is_nan_for_absent_class_and_mean_skips_it() -> None:
@@ -62,6 +71,9 @@ def test_per_class_accuracy_is_nan_for_absent_class_and_mean_skips_it() -> None:
     assert np.isnan(metrics.per_class_accuracy[2:]).all()
     assert metrics.mean_class_accuracy == pytest.approx(0.75)
     assert metrics.to_dict()["per_class_accuracy"]["C"] is None
+    # C and D are neither true nor predicted anywhere: every per-class figure is undefined.
+    assert np.isnan(metrics.precision[2:]).all() and np.isnan(metrics.f1[2:]).all()
+    np.testing.assert_allclose(metrics.f1[:2], [2 / 3, 2 / 3])  # A: 2/(2+1+0); B: 2/(2+0+1)
     # K = 4 < 5: top-5 counts every sample.
     assert metrics.top(5) == 1.0
     with pytest.raises(KeyError, match="top-2 was not computed"):
@@ -183,3 +195,64 @@ def test_score_checkpoint_matches_direct_apply_and_keeps_ids(tmp_path) -> None:
                             meta=meta | {"class_names": ["W", "X", "Y", "Z"]})
     with pytest.raises(ScoresError, match="the checkpoint was trained on classes"):
         score_checkpoint(other, dataset, split="subjects", subset="val")
+
+
+# ----------------------------------------------------------------------------------------------
+# Learning curves from a run's metrics.jsonl
+
+
+def _metrics_run(tmp_path, epochs: int = 3):
+    run = tmp_path / "run"
+    run.mkdir(parents=True, exist_ok=True)
+    lines = [json.dumps({"epoch": e, "train_loss": 2.0 / e, "val_loss": 2.5 / e, "train_top1": 30.0 * e,
+                         "val_top1": 25.0 * e}) for e in range(1, epochs + 1)]
+    (run / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    return run
+
+
+def test_learning_curves_png_with_matplotlib(tmp_path) -> None:
+    pytest.importorskip("matplotlib", reason="the plots extra (matplotlib) is not installed")
+    run = _metrics_run(tmp_path)
+    png = plots.save_learning_curves(run)
+    assert png == run / "learning_curves.png" and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_learning_curves_without_matplotlib_one_notice(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(plots, "_pyplot", lambda: None)
+    run = _metrics_run(tmp_path)
+    notices = io.StringIO()
+    assert plots.save_learning_curves(run, notice_stream=notices) is None
+    assert notices.getvalue() == plots.CURVES_NOTICE + "\n" and not (run / "learning_curves.png").exists()
+    assert plots.save_learning_curves(tmp_path / "nothing_here") is None  # no metrics yet: nothing to draw
+
+
+def test_learning_curves_refuse_a_broken_metrics_file(tmp_path) -> None:
+    run = _metrics_run(tmp_path)
+    with (run / "metrics.jsonl").open("a") as handle:
+        handle.write("{not json\n")
+    with pytest.raises(ValueError, match=r"metrics.jsonl:4: not a JSON line"):
+        plots.read_metrics_jsonl(run / "metrics.jsonl")
+    assert [record["epoch"] for record in plots.read_metrics_jsonl(_metrics_run(tmp_path / "b", 2) / "metrics.jsonl")] == [1, 2]
+
+
+def test_training_entry_points_draw_the_curves(tmp_path, monkeypatch, capsys) -> None:
+    """experiments.pretrain (and finetune, which shares its run()) draws the curves after fit()."""
+    from pathlib import Path
+
+    from experiments import finetune, pretrain
+
+    def fake_fit(config, run_dir, *, resume=False):
+        run = _metrics_run(Path(run_dir).parent)
+        (run / "summary.json").write_text(json.dumps({"train_samples_per_s": 10.0}))
+        from jaxshift.train import RunResult
+
+        return RunResult(run / "best.ckpt", run / "last.ckpt", 75.0, 3, 75.0, run / "metrics.jsonl",
+                         run / "summary.json", ())
+
+    drawn = []
+    monkeypatch.setattr(pretrain, "fit", fake_fit)
+    monkeypatch.setattr(pretrain, "cli_config", lambda path, overrides: type("C", (), {"transfer": object()})())
+    monkeypatch.setattr(plots, "save_learning_curves", lambda run_dir: drawn.append(Path(run_dir)) or None)
+    assert pretrain.main(["x.yaml", "--run-dir", str(tmp_path / "run")]) == 0
+    assert finetune.main(["x.yaml", "--run-dir", str(tmp_path / "run")]) == 0
+    assert drawn == [tmp_path / "run", tmp_path / "run"]
