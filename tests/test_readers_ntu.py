@@ -9,6 +9,7 @@ import pytest
 
 from conftest import shared_path
 from data_tools.readers import READERS, ReadError
+from data_tools.readers.common import OptionError
 from data_tools.readers.ntu import parse_ntu_name, read_ntu_skeleton, select_bodies
 from jaxshift.skeleton import LAYOUTS
 
@@ -201,3 +202,38 @@ def test_untracked_joints_are_kept_by_default_and_masked_on_request(tmp_path: Pa
     kept, _ = select_bodies(read_ntu_skeleton(path))
     _, masked = select_bodies(read_ntu_skeleton(path), untracked="missing")
     assert np.isfinite(kept[0, 0, 0]).all() and not masked[0, 0, 0] and masked.sum() == 2 * 25 - 1
+
+
+def test_a_coordinate_beyond_float32_is_a_failure_naming_line_joint_and_field(tmp_path: Path) -> None:
+    # 1e39 is a finite float64 but infinite as float32: it must not turn into a "missing" joint.
+    lines = good_text().split("\r\n")
+    lines[6] = "1e39" + lines[6][lines[6].index(" "):]  # line 7: frame 1, body 1, joint 3, field x
+    write(tmp_path, "S001C001P001R001A001.skeleton", "\r\n".join(lines))
+    write(tmp_path, "S001C001P001R001A002.skeleton", good_text())
+    source = READERS["ntu"](tmp_path)
+    assert [sequence.sample_id for sequence in source.sequences] == ["S001C001P001R001A002"]
+    ((path, message),) = source.failures
+    assert path.endswith("A001.skeleton") and message.startswith(path)
+    assert "line 7 (frame 1 of 2, body 1 of 1, joint 3 neck): x: '1e39' is beyond float32" in message
+
+
+def test_the_largest_float32_is_still_a_coordinate(tmp_path: Path) -> None:
+    lines = good_text().split("\r\n")
+    lines[6] = "3.4028234e38" + lines[6][lines[6].index(" "):]
+    path = write(tmp_path, "S001C001P001R001A001.skeleton", "\r\n".join(lines))
+    assert read_ntu_skeleton(path).frames[0][0].position[2, 0] == 3.4028234e38
+
+
+@pytest.mark.parametrize("options, expected", [
+    ({"max_persons": "two"}, "option max_persons: got 'two'; expected an integer"),
+    ({"max_persons": 0}, "option max_persons: got 0; expected an integer >= 1"),
+    ({"layout": "foo"}, "option layout: got 'foo'; expected one of 'ntu', 'body'"),
+    ({"assign": "order"}, "option assign: got 'order'; expected one of 'position', 'body_id'"),
+    ({"fps": "fast"}, "option fps: got 'fast'; expected a finite number"),
+    ({"num_classes": True}, "option num_classes: got True; expected an integer"),
+])
+def test_options_are_checked_before_any_file_is_read(tmp_path: Path, options: dict, expected: str) -> None:
+    write(tmp_path, "S001C001P001R001A001.skeleton", good_text())
+    with pytest.raises(OptionError) as error:
+        READERS["ntu"](tmp_path, **options)
+    assert str(error.value) == expected and error.value.name == next(iter(options))

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import inspect
+import json
+import pickle
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from data_tools.readers import READERS, ReadError, SourceData, get_reader
-from data_tools.readers.common import load_json, parse_float, parse_int, read_class_names
+from data_tools.readers.common import OptionError, collect, load_json, parse_float, parse_int, read_class_names
+from jaxshift.dataset import make_sequence
 
 
 def test_every_format_resolves_to_a_documented_function_taking_a_path() -> None:
@@ -64,3 +68,102 @@ def test_read_error_survives_pickling_for_worker_processes() -> None:
 
     error = pickle.loads(pickle.dumps(ReadError("a.json", "line 2", "expected a list")))
     assert str(error) == "a.json: line 2: expected a list" and error.path == "a.json" and error.where == "line 2"
+
+
+# ---- a coordinate beyond float32 (finite as text) is a failure naming the place, in every reader ----
+
+def _nw_ucla(root: Path) -> dict:
+    skeletons = [[[0.1 * joint, 0.2, 3.0] for joint in range(20)] for _ in range(2)]
+    skeletons[1][4][2] = 1e39
+    (root / "a01_s01_e01_v01.json").write_text(json.dumps({"file_name": "a01_s01_e01_v01", "skeletons": skeletons, "label": 1}))
+    return {}
+
+
+def _coco(root: Path) -> dict:
+    keypoints = [[100.0 + k, 50.0] for k in range(133)]
+    keypoints[7][1] = -1e39
+    frame = {"frame_id": 0, "instances": [{"keypoints": keypoints, "keypoint_scores": [0.9] * 133}]}
+    (root / "clip.json").write_text(json.dumps([frame]))
+    np.save(root / "depth.npy", np.full((1, 10, 10), 1000, dtype=np.uint16))
+    return {"depth": root / "depth.npy", "intrinsics": [5.0, 5.0, 10.0, 10.0]}
+
+
+def _mediapipe(root: Path) -> dict:
+    names = [f"POSE_WORLD_LANDMARKS/{name}" for name in ("NOSE", "LEFT_SHOULDER", "RIGHT_SHOULDER")]
+    names = [name.replace("POSE_WORLD_LANDMARKS", "POSE_LANDMARKS") for name in names] + names
+    data = np.ones((2, 1, len(names), 3))
+    data[1, 0, 4, 0] = 1e39
+    np.savez(root / "clip.npz", data=data, confidence=np.ones((2, 1, len(names))), point_names=np.array(names),
+             dims=np.array([640, 480]), mask=np.zeros((2, 1, len(names)), dtype=bool))
+    return {}
+
+
+def _pyskl(root: Path) -> dict:
+    keypoint = np.ones((1, 3, 25, 3))
+    keypoint[0, 2, 6, 1] = 1e39
+    annotation = {"frame_dir": "S001C001P001R001A001", "label": 0, "total_frames": 3, "keypoint": keypoint}
+    with open(root / "a.pkl", "wb") as handle:
+        pickle.dump({"split": {}, "annotations": [annotation]}, handle)
+    return {}
+
+
+FLOAT32_CASES = {
+    # reader: (writes the file, returns options), path under tmp_path, expected place in the message
+    "nw_ucla": (_nw_ucla, "", "a01_s01_e01_v01.json: skeletons frame 1: joints: joint 4 (", ", z is 1e+39"),
+    "coco_wholebody": (_coco, "clip.json", "clip.json: frame 0 (list item 0).instances[0].keypoints: keypoints: keypoint 7, y is -1e+39", ""),
+    "mediapipe": (_mediapipe, "clip.npz", "clip.npz: data: coordinates: frame 1, person 0, point POSE_WORLD_LANDMARKS/LEFT_SHOULDER, x is 1e+39", ""),
+    "pyskl": (_pyskl, "a.pkl", "a.pkl: annotations[0] ('S001C001P001R001A001'), frame 2 (0-based), person 0, joint 6 (", "y = 1e+39"),
+}
+
+
+@pytest.mark.parametrize("reader", sorted(FLOAT32_CASES))
+def test_a_coordinate_beyond_float32_is_a_failure_in_every_reader(tmp_path: Path, reader: str) -> None:
+    write, name, place, value = FLOAT32_CASES[reader]
+    options = write(tmp_path)
+    source = READERS[reader](tmp_path / name if name else tmp_path, **options)
+    assert list(source.sequences) == []
+    ((_, message),) = source.failures
+    assert place in message and value in message and "beyond float32" in message
+
+
+def test_an_unexpected_exception_in_one_file_is_listed_with_its_type_and_the_rest_still_read() -> None:
+    def read_one(item: int):
+        if item == 1:
+            raise KeyError("frame_dir")  # stands for a reader bug or an input no check anticipated
+        return make_sequence(f"s{item}", np.ones((2, 1, 15, 3)))
+
+    failures: list = []
+    sequences = list(collect([0, 1, 2], read_one, failures, name=lambda item: f"file{item}"))
+    assert [sequence.sample_id for sequence in sequences] == ["s0", "s2"]
+    assert failures == [("file1", "file1: unexpected KeyError: 'frame_dir' (no reader check caught this input; "
+                                   "please report it with the file)")]
+
+
+def test_an_interrupt_is_not_swallowed_as_a_bad_file() -> None:
+    def read_one(item: int):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        list(collect([0], read_one, []))
+
+
+@pytest.mark.parametrize("reader, options, expected", [
+    ("pyskl", {"layout": "foo"}, "option layout: got 'foo'; expected one of 'body', 'hand', "),
+    ("pyskl", {"max_persons": "two"}, "option max_persons: got 'two'; expected an integer or null"),
+    ("openpose", {"variant": "4d"}, "option variant: got '4d'; expected one of 'auto', '2d', '3d'"),
+    ("openpose", {"body_window": 4}, "option body_window: got 4; expected an odd number of pixels >= 1"),
+    ("openpose", {"hand_rule": "max"}, "option hand_rule: got 'max'; expected one of 'median', 'min'"),
+    ("openpose", {"labels": ["a"]}, "option labels: got ['a']; expected a mapping of strings to strings or null"),
+    ("openpose", {"depth": "d.npy"}, "option intrinsics: got None; expected the camera intrinsics"),
+    ("openpose", {"intrinsics": [1, 2, 3, 4]}, "option depth: got None; expected the depth images"),
+    ("mediapipe", {"coordinates": "pixels"}, "option coordinates: got 'pixels'; expected one of 'world', 'depth'"),
+    ("coco_wholebody", {"gate": 0}, "option gate: got 0; expected a number > 0"),
+    ("nw_ucla", {"fps": -30}, "option fps: got -30; expected a number > 0"),
+])
+def test_bad_options_name_the_option_the_value_and_what_is_allowed(tmp_path: Path, reader: str, options: dict, expected: str) -> None:
+    (tmp_path / "d.npy").write_bytes(b"")
+    (tmp_path / "anything").mkdir()
+    (tmp_path / "anything" / "x_keypoints.json").write_text('{"people": []}')
+    with pytest.raises(OptionError) as error:
+        READERS[reader](tmp_path / "anything", **{key: tmp_path / value if key == "depth" else value for key, value in options.items()})
+    assert str(error.value).startswith(expected)

@@ -95,6 +95,8 @@ class HolisticExport:
         if np.isinf(self.data).any():
             frame = int(np.argwhere(np.isinf(self.data))[0, 0])
             raise ReadError(path, f"frame {frame}", "infinite coordinate; expected finite numbers (NaN or mask for missing)")
+        require_float32(self.data, path, "data", "coordinates",
+                        lambda index: f"frame {index[0]}, person {index[1]}, point {names[index[2]]}, {'xyz'[index[3]]}")
         if dims.shape[0] < 2 or dims[0] <= 0 or dims[1] <= 0:
             raise ReadError(path, "dims", f"expected the canvas width and height (> 0), got {dims.tolist()}")
         self.width, self.height = float(dims[0]), float(dims[1])
