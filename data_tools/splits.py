@@ -23,6 +23,8 @@ NTU120_XSUB_TRAIN: tuple[int, ...] = NTU60_XSUB_TRAIN + (
     92, 93, 94, 95, 97, 98, 100, 103,
 )
 NTU_XVIEW_TRAIN_CAMERAS: tuple[int, ...] = (2, 3)
+# The official training-subject lists, selectable by name in a build config (train_subjects: ntu120).
+NAMED_TRAIN_SUBJECTS: dict[str, tuple[int, ...]] = {"ntu60": NTU60_XSUB_TRAIN, "ntu120": NTU120_XSUB_TRAIN}
 # NTU-60's mutual (two-person) actions; removing them leaves the thesis's 50 classes.
 NTU60_MUTUAL_ACTIONS: tuple[str, ...] = tuple(f"A{action:03d}" for action in range(51, 61))
 
@@ -100,6 +102,23 @@ def leave_subjects_out(
     return _assign(np.isin(subject, train_subjects), np.isin(subject, val_subjects), "val")
 
 
+def hold_out_validation(split: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """``split`` with ``round(fraction * #train)`` of its "train" samples, drawn with ``seed``,
+    turned into "val": a held-out part of the training set for model selection and fusion weights,
+    so that nothing is tuned on the test samples. The draw depends on the order of the samples,
+    which the build keeps fixed for a given source."""
+    split = np.asarray(split, dtype=str).copy()
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {fraction}")
+    if fraction and np.any(split == "val"):
+        raise ValueError("the split already has 'val' samples; a held-out validation part would mix with them")
+    train = np.flatnonzero(split == "train")
+    count = int(round(fraction * len(train)))
+    chosen = np.random.default_rng(np.random.SeedSequence(seed)).choice(train, size=count, replace=False)
+    split[chosen] = "val"
+    return split
+
+
 def single_person_classes(
     class_names: tuple[str, ...] | list[str], excluded: tuple[str, ...] = NTU60_MUTUAL_ACTIONS
 ) -> tuple[int, ...]:
@@ -132,21 +151,48 @@ class SplitConfig:
     kind: cross_subject (``train_subjects``, default NTU-60's), cross_view (``train_cameras``),
         cross_setup (even setups), merged (thesis: ``test_camera`` 1; its left-hand variant: 2),
         leave_subjects_out (``train_subjects`` default 1-5, ``val_subjects`` default 6).
+    train_subjects: a list of subject ids, or an official list by name (``ntu60``, ``ntu120``).
     held_out: the name of the non-training part for the cross_* and merged kinds.
+    val_fraction: that fraction of the training samples (drawn with ``val_seed``) becomes "val"
+        (:func:`hold_out_validation`); 0 = none.
     """
 
     kind: Literal["cross_subject", "cross_view", "cross_setup", "merged", "leave_subjects_out"]
-    train_subjects: tuple[int, ...] | None = None
+    train_subjects: tuple[int, ...] | Literal["ntu60", "ntu120"] | None = None
     val_subjects: tuple[int, ...] = (6,)
     train_cameras: tuple[int, ...] = NTU_XVIEW_TRAIN_CAMERAS
     test_camera: int = 1
     held_out: Subset = "test"
+    val_fraction: float = 0.0
+    val_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.train_subjects, str) and self.train_subjects not in NAMED_TRAIN_SUBJECTS:
+            raise ValueError(f"train_subjects '{self.train_subjects}' is not a known list: {', '.join(NAMED_TRAIN_SUBJECTS)}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.val_fraction and self.kind == "leave_subjects_out":
+            raise ValueError("val_fraction: leave_subjects_out already has validation subjects (val_subjects)")
+        if self.val_fraction and self.held_out == "val":
+            raise ValueError("val_fraction with held_out 'val': name the held-out part 'test'")
+
+    def subjects(self) -> tuple[int, ...] | None:
+        """``train_subjects`` as ids (a named list resolved)."""
+        if isinstance(self.train_subjects, str):
+            return NAMED_TRAIN_SUBJECTS[self.train_subjects]
+        return self.train_subjects
 
 
 def apply_split(config: SplitConfig, meta: dict[str, np.ndarray]) -> np.ndarray:
     """The split ``config`` describes, computed from the per-sample ``meta`` arrays."""
+    split = _base_split(config, meta)
+    return hold_out_validation(split, config.val_fraction, config.val_seed) if config.val_fraction else split
+
+
+def _base_split(config: SplitConfig, meta: dict[str, np.ndarray]) -> np.ndarray:
+    subjects = config.subjects()
     if config.kind == "cross_subject":
-        return cross_subject(meta["subject"], config.train_subjects or NTU60_XSUB_TRAIN, held_out=config.held_out)
+        return cross_subject(meta["subject"], subjects or NTU60_XSUB_TRAIN, held_out=config.held_out)
     if config.kind == "cross_view":
         return cross_view(meta["camera"], config.train_cameras, held_out=config.held_out)
     if config.kind == "cross_setup":
@@ -156,11 +202,11 @@ def apply_split(config: SplitConfig, meta: dict[str, np.ndarray]) -> np.ndarray:
             meta["subject"],
             meta["camera"],
             test_camera=config.test_camera,
-            train_subjects=config.train_subjects or NTU60_XSUB_TRAIN,
+            train_subjects=subjects or NTU60_XSUB_TRAIN,
             held_out=config.held_out,
         )
     if config.kind == "leave_subjects_out":
-        return leave_subjects_out(meta["subject"], config.train_subjects or (1, 2, 3, 4, 5), config.val_subjects)
+        return leave_subjects_out(meta["subject"], subjects or (1, 2, 3, 4, 5), config.val_subjects)
     raise ValueError(f"unknown split kind {config.kind!r}")
 
 

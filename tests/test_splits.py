@@ -107,3 +107,66 @@ def test_official_split_sizes_on_the_real_ntu_lists(name, train_subjects, expect
     }
     for split, (train, test) in expected.items():
         assert summarize(splits[split]) == {"train": train, "test": test}
+
+
+def test_named_subject_lists_and_a_held_out_validation_part():
+    subject, camera = _grid()
+    meta = {"subject": subject, "camera": camera, "setup": subject}
+    named = build(SplitConfig, {"kind": "cross_subject", "train_subjects": "ntu120"})
+    assert named.subjects() == NTU120_XSUB_TRAIN
+    np.testing.assert_array_equal(apply_split(named, meta), cross_subject(subject, NTU120_XSUB_TRAIN))
+    with pytest.raises(ConfigError, match="field 'train_subjects'"):
+        build(SplitConfig, {"kind": "cross_subject", "train_subjects": "ntu90"})
+
+    config = build(SplitConfig, {"kind": "cross_view", "train_cameras": [1, 2], "val_fraction": 0.25, "val_seed": 3})
+    split = apply_split(config, meta)
+    plain = cross_view(camera, (1, 2))
+    assert summarize(split) == {"train": 60, "val": 20, "test": 40}  # a quarter of the 80 training samples
+    assert (split[plain == "test"] == "test").all() and (plain[split == "val"] == "train").all()
+    np.testing.assert_array_equal(apply_split(config, meta), split)  # seeded: the same every build
+    other = apply_split(build(SplitConfig, {"kind": "cross_view", "train_cameras": [1, 2], "val_fraction": 0.25,
+                                            "val_seed": 4}), meta)
+    assert not np.array_equal(other, split)
+    for bad, message in [
+        ({"kind": "cross_view", "val_fraction": 1.0}, r"val_fraction must be in \[0, 1\)"),
+        ({"kind": "leave_subjects_out", "val_fraction": 0.1}, "already has validation subjects"),
+        ({"kind": "cross_view", "val_fraction": 0.1, "held_out": "val"}, "name the held-out part 'test'"),
+    ]:
+        with pytest.raises(ConfigError, match=message):
+            build(SplitConfig, bad)
+
+
+def test_shipped_ntu120_config_has_the_official_splits():
+    """data_tools/configs/ntu120.yaml: its subject list is the official one, and on the real NTU-120
+    sample lists its splits give the official benchmark sizes."""
+    from data_tools.build import load_config, shipped_config
+
+    config = load_config(shipped_config("ntu120"))
+    assert config.splits["xsub"].subjects() == NTU120_XSUB_TRAIN
+    assert config.splits["xset"].kind == "cross_setup"
+    folder = shared_path("data", "ntu_rgbd_samples", "metadata", "ntu120")
+    meta = {name: np.loadtxt(folder / f"{file}.txt", dtype=np.int64)
+            for name, file in (("subject", "performer"), ("camera", "camera"), ("setup", "setup"))}
+    assert summarize(apply_split(config.splits["xsub"], meta)) == {"train": 63026, "test": 50919}
+    assert summarize(apply_split(config.splits["xset"], meta)) == {"train": 54468, "test": 59477}
+    # 106 subjects in all, 53 of them train; setups 1-32.
+    assert len(set(meta["subject"].tolist())) == 106 and set(NTU120_XSUB_TRAIN) <= set(meta["subject"].tolist())
+    assert set(meta["setup"].tolist()) == set(range(1, 33))
+
+
+def test_ntu120_builds_on_the_shared_samples(tmp_path):
+    from data_tools.build import build_from_yaml, shipped_config
+    from jaxshift.dataset import open_dataset
+
+    shared_path("data", "ntu_rgbd_samples", "skeletons")
+    result = build_from_yaml(shipped_config("ntu120"), [f"output={tmp_path}/ntu120_{{group}}.h5"], show_progress=False)
+    assert result.failures == [] and result.read == 6
+    with open_dataset(tmp_path / "ntu120_ntu.h5") as dataset:
+        assert len(dataset.info.class_names) == 120 and dataset.info.layout == "ntu"
+        by_id = {str(sample_id): index for index, sample_id in enumerate(dataset.sample_ids)}
+        xsub = {name: str(dataset.splits["xsub"][index]) for name, index in by_id.items()}
+        xset = {name: str(dataset.splits["xset"][index]) for name, index in by_id.items()}
+    # P001, P008, P015 are training subjects, P003 is not; S002 and S004 are even setups.
+    for sample_id in by_id:
+        assert xsub[sample_id] == ("test" if "P003" in sample_id else "train"), sample_id
+        assert xset[sample_id] == ("train" if sample_id[:4] in ("S002", "S004") else "test"), sample_id
