@@ -153,3 +153,78 @@ def test_depth_without_intrinsics_is_an_error(tmp_path: Path) -> None:
     directory = write_frames(tmp_path / "clip", [[person(body_at(1, 1, 1))]])
     with pytest.raises(ValueError, match="intrinsics"):
         READERS["openpose"](directory, depth=constant_depth(tmp_path / "d.npy", 1))
+
+
+def frame_file(directory: Path, index: int) -> Path:
+    return directory / f"clip_{index:012d}_keypoints.json"
+
+
+def test_a_keypoint_beyond_float32_names_the_file_the_person_and_the_keypoint(tmp_path: Path) -> None:
+    values = [1.0] * 75
+    values[4] = 1e39  # keypoint 1 (neck), y
+    path = tmp_path / "x_000000000000_keypoints.json"
+    path.write_text(json.dumps({"people": [{"pose_keypoints_2d": values}]}))
+    with pytest.raises(ReadError) as error:
+        read_openpose_frame(path)
+    assert str(error.value).startswith(f"{path}: people[0].pose_keypoints_2d: keypoints: value 4 (keypoint 1, y) is 1e+39")
+
+
+def test_only_the_malformed_frames_are_dropped_and_each_is_listed(tmp_path: Path) -> None:
+    frames = [[person(body_at(400 + 10 * t, 400, 50))] for t in range(5)]
+    directory = write_frames(tmp_path / "clip", frames)
+    reference = write_frames(tmp_path / "reference" / "clip", frames)
+    frame_file(directory, 1).write_text('{"people": [')
+    values = json.loads(frame_file(directory, 3).read_text())
+    values["people"][0]["pose_keypoints_2d"][0] = 1e39
+    frame_file(directory, 3).write_text(json.dumps(values))
+    options = dict(depth=constant_depth(tmp_path / "d.npy", 5), intrinsics=CAMERA)
+    source = READERS["openpose"](directory, **options)
+    (sequence,) = list(source.sequences)
+    (good,) = list(READERS["openpose"](reference, **options).sequences)
+    assert [Path(file).name for file, _ in source.failures] == [frame_file(directory, 1).name, frame_file(directory, 3).name]
+    assert "line 1 column" in source.failures[0][1] and "beyond float32" in source.failures[1][1]
+    assert all("clip clip keeps its other 3 of 5 frames" in message for _, message in source.failures)
+    assert sequence.num_frames == 5 and not sequence.mask[[1, 3]].any()
+    kept = [0, 2, 4]
+    np.testing.assert_array_equal(sequence.mask[kept], good.mask[kept])
+    np.testing.assert_array_equal(sequence.joints[kept], good.joints[kept])
+    np.testing.assert_array_equal(sequence.frame_time, good.frame_time)
+
+
+def test_a_clip_without_any_readable_frame_is_a_failure_and_lists_every_frame(tmp_path: Path) -> None:
+    directory = write_frames(tmp_path / "clip", [[], []])
+    frame_file(directory, 0).write_text("[]")
+    frame_file(directory, 1).write_text("")
+    source = READERS["openpose"](directory, scale_3d=0.001)
+    assert list(source.sequences) == []
+    assert [Path(file).name for file, _ in source.failures] == [frame_file(directory, 0).name, frame_file(directory, 1).name,
+                                                                  "clip"]
+    assert "none of its 2 frames is readable" in source.failures[2][1]
+
+
+def test_a_frame_with_the_wrong_body_format_is_dropped_when_the_format_is_given(tmp_path: Path) -> None:
+    frames = [[person(body_at(400, 400, 50), dims="3d")] for _ in range(3)]
+    frames[1] = [person(body_at(400, 400, 50), dims="3d", coco=True)]
+    directory = write_frames(tmp_path / "clip", frames)
+    source = READERS["openpose"](directory, body="body25", scale_3d=0.001)
+    (sequence,) = list(source.sequences)
+    ((file, message),) = source.failures
+    assert file == str(frame_file(directory, 1)) and "expected 25 keypoints (body25) like the other frames, got 18" in message
+    assert sequence.mask[[0, 2], 0, 0].all() and not sequence.mask[1].any()
+
+
+def test_one_clip_read_directly_still_raises_on_a_malformed_frame(tmp_path: Path) -> None:
+    from data_tools.readers.openpose import openpose_sequence
+
+    directory = write_frames(tmp_path / "clip", [[person(body_at(1, 1, 1), dims="3d")]] * 2)
+    frame_file(directory, 1).write_text("{")
+    with pytest.raises(ReadError, match=frame_file(directory, 1).name):
+        openpose_sequence(directory, scale_3d=0.001)
+
+
+def test_a_scaled_coordinate_beyond_float32_names_frame_person_and_joint(tmp_path: Path) -> None:
+    directory = write_frames(tmp_path / "clip", [[person(body_at(3e30, 1, 1), dims="3d")]])
+    source = READERS["openpose"](directory, scale_3d=1e9)
+    assert list(source.sequences) == []
+    ((_, message),) = source.failures
+    assert f"{directory}: frame 0 (0-based), person 0, joint 0 (head): x = 3e+39 is beyond float32" in message

@@ -103,3 +103,41 @@ def test_pickles_that_would_run_code_or_are_broken_are_refused(tmp_path: Path) -
     (tmp_path / "inf.pkl").write_bytes(pickle.dumps({"annotations": [{"frame_dir": "a", "label": 0, "keypoint": keypoint}]}))
     source = READERS["pyskl"](tmp_path / "inf.pkl")
     assert list(source.sequences) == [] and "frame 1" in source.failures[0][1] and "infinite" in source.failures[0][1]
+
+
+def _annotation(index: int, **fields) -> dict:
+    keypoint = np.random.default_rng(index).normal(size=(1, 3, 25, 3))
+    return {"frame_dir": f"S001C001P{index:03d}R001A001", "label": 0, "total_frames": 3, "keypoint": keypoint, **fields}
+
+
+def test_each_bad_annotation_is_a_failure_naming_it_and_the_good_ones_are_kept(tmp_path: Path) -> None:
+    overflow = _annotation(4)
+    overflow["keypoint"][0, 1, 7, 2] = -1e39
+    annotations = [
+        _annotation(1),
+        _annotation(2, keypoint_score=np.array([[["high"] * 25] * 3])),
+        _annotation(3, frame_time=["0", "1", "2"]),
+        overflow,
+        _annotation(5, frame_time=7.5),
+        _annotation(6),
+    ]
+    with open(tmp_path / "p.pkl", "wb") as handle:
+        pickle.dump({"split": {}, "annotations": annotations}, handle)
+    source = READERS["pyskl"](tmp_path / "p.pkl")
+    assert [s.sample_id for s in source.sequences] == ["S001C001P001R001A001", "S001C001P006R001A001"]
+    assert [name for name, _ in source.failures] == [f"{tmp_path / 'p.pkl'}[{index}]" for index in (1, 2, 3, 4)]
+    messages = [message for _, message in source.failures]
+    assert "annotations[1] ('S001C001P002R001A001').keypoint_score: expected numbers, got dtype <U4" in messages[0]
+    assert "annotations[2] ('S001C001P003R001A001').frame_time: expected 3 finite times (numbers), got dtype <U1" in messages[1]
+    assert ("annotations[3] ('S001C001P004R001A001'), frame 1 (0-based), person 0, joint 7 (left_hand): "
+            "z = -1e+39 is beyond float32") in messages[2]
+    assert "annotations[4] ('S001C001P005R001A001').frame_time: expected 3 finite times (numbers), got float" in messages[3]
+
+
+def test_a_bad_jaxshift_key_is_an_error_naming_the_field(tmp_path: Path) -> None:
+    for stored, field in (({"layout": "foo"}, "jaxshift.layout"), ({"num_persons": "two"}, "jaxshift.num_persons"),
+                          ({"class_names": 3}, "jaxshift.class_names")):
+        with open(tmp_path / "p.pkl", "wb") as handle:
+            pickle.dump({"split": {}, "annotations": [_annotation(1)], "jaxshift": stored}, handle)
+        with pytest.raises(ReadError, match=field):
+            READERS["pyskl"](tmp_path / "p.pkl")
