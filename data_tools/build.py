@@ -15,7 +15,12 @@
 
 Every output sample has ``num_frames`` frames, is complete and in the body frame (see
 jaxshift.preprocess). Sequences that cannot be used are dropped and counted per group and
-reason; bad source files are skipped by the reader and listed. The summary at the end lists both.
+reason; bad source files (any file a reader cannot read, for whatever reason) are skipped and listed,
+and the good ones are still written. The summary at the end lists both.
+
+Exit status of ``python -m data_tools.build``: 0 every source file was read (dropped sequences and
+files left out on purpose do not count); 3 the datasets were written without the bad files the summary
+lists; 2 the build could not start or, with ``--strict``, some file was bad and nothing was written.
 """
 
 from __future__ import annotations
@@ -42,10 +47,15 @@ from jaxshift.preprocess import (
     select_group,
 )
 from data_tools.splits import SplitConfig, apply_split, single_person_classes, summarize
+from data_tools.readers.common import unexpected_failure
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import META_FIELDS, DatasetError, DatasetInfo, Sequence, open_dataset, write_dataset
 from jaxshift.progress import Progress
 from jaxshift.skeleton import get_layout
+
+EXIT_OK = 0
+EXIT_ERROR = 2
+EXIT_PARTIAL = 3
 
 # Messages of PreprocessError start "sample 'id': frame N: "; without that prefix they count as one reason.
 _SAMPLE_PREFIX = re.compile(r"^sample '.*?': (frame \d+: )?")
@@ -125,6 +135,7 @@ class BuildResult:
 
     read: sequences the source delivered; excluded: those removed by ``exclude_classes``.
     failures: (file, message) of bad source files skipped; skipped: (file, reason) left out on purpose.
+    written: False when a strict build found bad files and wrote nothing.
     """
 
     groups: dict[str, GroupResult]
@@ -132,10 +143,20 @@ class BuildResult:
     excluded: int = 0
     failures: list[tuple[str, str]] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)
+    written: bool = True
+
+    @property
+    def exit_status(self) -> int:
+        """EXIT_OK, EXIT_PARTIAL (written without bad files) or EXIT_ERROR (strict: nothing written)."""
+        if not self.written:
+            return EXIT_ERROR
+        return EXIT_PARTIAL if self.failures else EXIT_OK
 
     def to_dict(self) -> dict:
         """The result as JSON-ready data (``--summary-json``)."""
         return {
+            "written": self.written,
+            "exit_status": self.exit_status,
             "read": self.read,
             "excluded": self.excluded,
             "groups": {
@@ -156,13 +177,20 @@ class BuildResult:
         lines = [f"read {self.read} sequences" + (f", {self.excluded} removed by exclude_classes" if self.excluded else "")]
         for result in self.groups.values():
             dropped = sum(result.dropped.values())
-            lines.append(f"  {result.group:<11} {result.kept:>6} kept  {dropped:>6} dropped  -> {result.path}")
+            target = f"-> {result.path}" if self.written else f"(not written: {result.path})"
+            lines.append(f"  {result.group:<11} {result.kept:>6} kept  {dropped:>6} dropped  {target}")
             for reason, count in result.dropped.most_common():
                 lines.append(f"      dropped {count:>6}: {reason}")
             for split, counts in result.split_counts.items():
                 parts = ", ".join(f"{subset or 'unused'} {count}" for subset, count in sorted(counts.items()))
                 lines.append(f"      split {split}: {parts}")
-        lines.append(f"bad files skipped: {len(self.failures)}")
+        if not self.written:
+            lines.append(f"bad files: {len(self.failures)}; --strict: nothing written (existing outputs left as they were)")
+        elif self.failures:
+            lines.append(f"bad files skipped: {len(self.failures)}; the datasets were written without them "
+                         f"(exit status {EXIT_PARTIAL}; --strict writes nothing instead)")
+        else:
+            lines.append("bad files skipped: 0")
         for path, message in self.failures[:max_listed]:
             lines.append(f"  {message}" if path in message else f"  {path}: {message}")
         if len(self.failures) > max_listed:
@@ -198,6 +226,7 @@ def _open_source(config: SourceConfig) -> _Source:
         return _Source(dataset.info, stream(), len(dataset), [], [], dict(_stored_splits(dataset)))
     try:
         from data_tools.readers import get_reader
+        from data_tools.readers.common import OptionError
     except ImportError as error:  # the readers package is a sibling module; say so instead of a traceback
         raise BuildError(f"source.format '{config.format}': data_tools.readers cannot be imported ({error})") from None
     try:
@@ -215,7 +244,12 @@ def _open_source(config: SourceConfig) -> _Source:
         raise BuildError(
             f"source.options: {error} for reader '{config.format}'; it accepts: {', '.join(accepted) or 'no options'}"
         ) from None
-    source = reader(config.path, **config.options)
+    try:
+        source = reader(config.path, **config.options)
+    except OptionError as error:
+        raise BuildError(
+            f"source.options.{error.name}: got {error.value!r:.80}; expected {error.expected} (reader '{config.format}')"
+        ) from None
     return _Source(
         source.info,
         iter(source.sequences),
@@ -231,11 +265,15 @@ def _stored_splits(dataset: Any) -> Iterator[tuple[str, dict[str, str]]]:
         yield name, dict(zip(dataset.sample_ids.tolist(), values.tolist()))
 
 
-def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: Any = None) -> BuildResult:
+def build_datasets(
+    config: BuildConfig, *, strict: bool = False, show_progress: bool = True, stream: Any = None
+) -> BuildResult:
     """Run the build ``config`` describes and write one dataset per group; returns what happened.
 
     Raises BuildError (or the reader's / schema's error) when the build cannot start; sequences
-    that cannot be used never raise, they are counted in the result.
+    that cannot be used never raise, they are counted in the result, and a source file that cannot be
+    read (whatever the exception) is listed in ``failures``. strict: with any failure, write nothing
+    (``written`` False) after reading everything, so the summary lists every bad file.
     """
     source = _open_source(config.source)
     layout = get_layout(source.info.layout)
@@ -285,17 +323,25 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
                     bar.update(1, bad_files=len(source.failures))
                     continue
                 sequence = _with_label(sequence, relabel[sequence.label])
-            for group in config.groups:
-                if config.raw:
-                    samples[group].append(select_group(sequence, layout, group))
-                    continue
-                try:
-                    samples[group].append(preprocess(sequence, layout, group, config.preprocess))
-                except InvalidSequence as error:
-                    result.groups[group].dropped[error.reason] += 1
-                except PreprocessError as error:
-                    result.groups[group].dropped[_SAMPLE_PREFIX.sub("", str(error))] += 1
+            name = sequence.source_file or sequence.sample_id
+            try:
+                outcomes = {group: _group_sample(sequence, layout, group, config) for group in config.groups}
+            except Exception as error:  # noqa: BLE001 - listed with its type, so a bug shows, and the rest is built
+                result.failures.append((name, unexpected_failure(f"{name} (sample '{sequence.sample_id}')", error)))
+                bar.update(1, bad_files=len(source.failures))
+                continue
+            for group, outcome in outcomes.items():
+                if isinstance(outcome, str):
+                    result.groups[group].dropped[outcome] += 1
+                else:
+                    samples[group].append(outcome)
             bar.update(1, bad_files=len(source.failures))
+
+    if strict and result.failures:
+        result.written = False
+        for group, group_samples in samples.items():
+            result.groups[group].kept = len(group_samples)
+        return result
 
     for group, group_samples in samples.items():
         group_result = result.groups[group]
@@ -315,6 +361,18 @@ def build_datasets(config: BuildConfig, *, show_progress: bool = True, stream: A
         )
         write_dataset(group_result.path, group_samples, info, {name: list(values) for name, values in splits.items()})
     return result
+
+
+def _group_sample(sequence: Sequence, layout: Any, group: str, config: BuildConfig) -> Sequence | str:
+    """The sample of ``group`` made from ``sequence``, or the reason it is dropped."""
+    if config.raw:
+        return select_group(sequence, layout, group)
+    try:
+        return preprocess(sequence, layout, group, config.preprocess)
+    except InvalidSequence as error:
+        return error.reason
+    except PreprocessError as error:
+        return _SAMPLE_PREFIX.sub("", str(error))
 
 
 def _shape_problem(sequence: Sequence, info: DatasetInfo, layout: Any) -> str:
@@ -375,9 +433,11 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> BuildCo
     return load_yaml(BuildConfig, path, parse_overrides(overrides or []) or None)
 
 
-def build_from_yaml(path: str | Path, overrides: list[str] | None = None, *, show_progress: bool = True) -> BuildResult:
+def build_from_yaml(
+    path: str | Path, overrides: list[str] | None = None, *, strict: bool = False, show_progress: bool = True
+) -> BuildResult:
     """``python -m data_tools.build`` as a function (used by experiments.reproduce)."""
-    return build_datasets(load_config(path, overrides), show_progress=show_progress)
+    return build_datasets(load_config(path, overrides), strict=strict, show_progress=show_progress)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -385,6 +445,10 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m data_tools.build",
         description="Build fixed-length, complete, body-frame datasets (one per joint group) from a raw "
         "jaxshift dataset or a reader source, as a YAML config describes (see docs/data.md).",
+        epilog=f"exit status: {EXIT_OK} every source file was read; {EXIT_PARTIAL} written, but the bad files "
+        f"the summary lists were skipped; {EXIT_ERROR} the build could not start, or --strict found a bad file "
+        "and wrote nothing. Sequences dropped by preprocessing and files left out on purpose (e.g. an NTU "
+        "missing-skeleton list) do not count as bad.",
     )
     parser.add_argument("config", help="build config YAML, e.g. data_tools/configs/hrc_groups.yaml")
     parser.add_argument(
@@ -392,23 +456,29 @@ def main(argv: list[str] | None = None) -> int:
         help="override a config value, e.g. --set source.path=../shared/data/nw_ucla/all_sqe (repeatable)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--strict", action="store_true",
+        help=f"fail on any bad source file: read everything, list every bad file, write nothing, exit {EXIT_ERROR}",
+    )
     parser.add_argument("--summary-json", metavar="PATH", help="also write the summary as JSON to PATH")
     args = parser.parse_args(argv)
     try:
-        result = build_from_yaml(args.config, args.overrides, show_progress=not args.quiet)
+        result = build_from_yaml(args.config, args.overrides, strict=args.strict, show_progress=not args.quiet)
     except (ConfigError, BuildError, DatasetError) as error:
         print(f"error: {error}", file=sys.stderr)
-        return 2
+        return EXIT_ERROR
     except ValueError as error:  # a reader's ReadError for the source as a whole (e.g. no such folder)
         print(f"error: {error}", file=sys.stderr)
-        return 2
+        return EXIT_ERROR
     print(result.summary())
     if args.summary_json:
         summary_path = Path(args.summary_json)
         summary_path.parent.mkdir(parents=True, exist_ok=True)
         summary_path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"wrote {summary_path}")
-    return 0
+    if not result.written:
+        print(f"error: --strict: {len(result.failures)} bad source files (listed above); nothing written", file=sys.stderr)
+    return result.exit_status
 
 
 if __name__ == "__main__":

@@ -168,7 +168,7 @@ def test_cli_runs_prints_a_summary_and_reports_bad_input(raw_file, tmp_path, cap
 
 def test_shipped_config_lookup():
     assert shipped_config("hrc_groups") == CONFIGS / "hrc_groups.yaml"
-    with pytest.raises(BuildError, match="no shipped build config 'hrc'; known: hrc_groups, ntu60, "):
+    with pytest.raises(BuildError, match="no shipped build config 'hrc'; known: hrc_groups, ntu120, ntu60, "):
         shipped_config("hrc")
 
 
@@ -239,3 +239,100 @@ def test_sequences_that_do_not_fit_the_source_are_bad_input(monkeypatch, tmp_pat
         ("short.json", "sample 'short': has M=1, V=15; the source declares M=1, V=39 (layout 'wholebody')"),
         ("label.json", "sample 'label': label 5 outside 0..1"),
     ]
+
+
+def _pyskl_source(tmp_path: Path) -> Path:
+    """A PYSKL pickle: annotations 0 and 3 good; 1 has string scores, 2 a coordinate beyond float32."""
+    import pickle
+
+    rng = np.random.default_rng(3)
+    annotations = [{"frame_dir": f"S001C001P00{index}R001A001", "label": 0, "total_frames": 4,
+                    "keypoint": rng.normal(size=(1, 4, 25, 3)) + 3.0} for index in range(4)]
+    annotations[1]["keypoint_score"] = np.full((1, 4, 25), "0.9")
+    annotations[2]["keypoint"][0, 3, 11, 0] = 1e39
+    path = tmp_path / "ann.pkl"
+    with open(path, "wb") as handle:
+        pickle.dump({"split": {}, "annotations": annotations}, handle)
+    return path
+
+
+def _pyskl_config(tmp_path: Path, name: str) -> Path:
+    config_path = tmp_path / f"{name}.yaml"
+    config_path.write_text(yaml.safe_dump({
+        "source": {"format": "pyskl", "path": str(_pyskl_source(tmp_path))},
+        "output": str(tmp_path / f"{name}_{{group}}.h5"), "groups": ["ntu"], "raw": True,
+    }))
+    return config_path
+
+
+def test_a_partial_build_writes_the_good_files_and_exits_3(tmp_path, capsys):
+    summary_json = tmp_path / "summary.json"
+    assert main([str(_pyskl_config(tmp_path, "partial")), "--quiet", "--summary-json", str(summary_json)]) == 3
+    out = capsys.readouterr().out
+    assert "bad files skipped: 2; the datasets were written without them (exit status 3" in out
+    assert "annotations[1] ('S001C001P001R001A001').keypoint_score: expected numbers, got dtype <U3" in out
+    assert "annotations[2] ('S001C001P002R001A001'), frame 3 (0-based), person 0, joint 11" in out
+    with open_dataset(tmp_path / "partial_ntu.h5") as dataset:
+        assert dataset.sample_ids.tolist() == ["S001C001P000R001A001", "S001C001P003R001A001"]
+    summary = json.loads(summary_json.read_text())
+    assert summary["written"] is True and summary["exit_status"] == 3
+    assert [entry["file"] for entry in summary["bad_files"]] == [f"{tmp_path / 'ann.pkl'}[1]", f"{tmp_path / 'ann.pkl'}[2]"]
+
+
+def test_strict_lists_every_bad_file_writes_nothing_and_exits_2(tmp_path, capsys):
+    config_path = _pyskl_config(tmp_path, "strict")
+    assert main([str(config_path), "--quiet", "--strict"]) == 2
+    captured = capsys.readouterr()
+    assert "bad files: 2; --strict: nothing written" in captured.out and "(not written: " in captured.out
+    assert "error: --strict: 2 bad source files (listed above); nothing written" in captured.err
+    assert not (tmp_path / "strict_ntu.h5").exists()
+    result = build_datasets(load_config(config_path), strict=True, show_progress=False)
+    assert not result.written and result.exit_status == 2 and len(result.failures) == 2
+
+
+def test_strict_build_of_good_files_writes_and_exits_0(raw_file, tmp_path, capsys):
+    config_path = tmp_path / "good.yaml"
+    config_path.write_text(yaml.safe_dump({"source": {"path": str(raw_file)}, "output": str(tmp_path / "good_{group}.h5"),
+                                           "groups": ["body"], "preprocess": {"num_frames": 4}}))
+    assert main([str(config_path), "--quiet", "--strict"]) == 0
+    assert (tmp_path / "good_body.h5").exists() and "bad files skipped: 0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("option, value, expected", [
+    ("max_persons", "two", "source.options.max_persons: got 'two'; expected an integer or null (reader 'pyskl')"),
+    ("max_persons", "0", "source.options.max_persons: got 0; expected an integer >= 1 (reader 'pyskl')"),
+    ("layout", "foo", "source.options.layout: got 'foo'; expected one of 'body', 'hand', 'hands', 'kinect_v1', "),
+])
+def test_reader_options_are_checked_before_the_build_starts(tmp_path, capsys, option, value, expected):
+    config_path = _pyskl_config(tmp_path, "options")
+    assert main([str(config_path), "--quiet", "--set", f"source.options.{option}={value}"]) == 2
+    assert expected in capsys.readouterr().err
+    assert not (tmp_path / "options_ntu.h5").exists()
+
+
+def test_an_unexpected_exception_for_one_sequence_is_listed_and_the_rest_is_built(raw_file, tmp_path, monkeypatch):
+    import data_tools.build as build_module
+
+    real = build_module.preprocess
+
+    def failing(sequence, *args, **kwargs):
+        if sequence.sample_id == "s5" and args[1] == "hands":  # after its body sample was made
+            raise ZeroDivisionError("float division by zero")
+        return real(sequence, *args, **kwargs)
+
+    monkeypatch.setattr(build_module, "preprocess", failing)
+    result = build_datasets(_config(raw_file, tmp_path, groups=["body", "hands"]), show_progress=False)
+    assert result.failures == [("s5", "s5 (sample 's5'): unexpected ZeroDivisionError: float division by zero "
+                                      "(no reader check caught this input; please report it with the file)")]
+    assert result.exit_status == 3
+    for group in ("body", "hands"):  # the failing sample is in no group, not in the groups before the failure
+        with open_dataset(tmp_path / f"hrc_{group}.h5") as dataset:
+            assert "s5" not in dataset.sample_ids.tolist()
+
+
+def test_help_documents_strict_and_the_exit_statuses(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--strict fail on any bad source file" in out
+    assert "exit status: 0 every source file was read; 3 written, but the bad files the summary lists were skipped; 2" in out
