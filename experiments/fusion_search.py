@@ -8,6 +8,11 @@ next to the thesis's), ``scores/<network>.npz|.csv`` and ``confusion/<model>.csv
 Every row of a table says on how many samples it was measured. Weights found by the search are
 tuned on the same validation samples they are reported on (as the thesis's "trial and error" was),
 so those rows are optimistic; the rows with the configured (thesis) weights are not tuned.
+
+``ensembles`` (e.g. the 4-stream ensemble of ``experiments/configs/fusion_nw_ucla.yaml``) fuse named
+networks with fixed weightings and a grid search. With ``search_split``/``search_subset`` set, an
+ensemble's weights are searched on those samples (a held-out part of the training set) and only
+then applied to the reported samples; the report names the samples the weights came from.
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ class NetworkSource:
     checkpoint: str | None = None
     dataset: str | None = None
     scores: str | None = None
+    search_scores: str | None = None
+    """With ``scores``: the same network's scores on the search samples (``search_split``)."""
 
     def __post_init__(self) -> None:
         from_checkpoint = self.checkpoint is not None or self.dataset is not None
@@ -45,6 +52,8 @@ class NetworkSource:
             raise ValueError("give either checkpoint and dataset, or scores (a .npz file), not both or neither")
         if from_checkpoint and (self.checkpoint is None or self.dataset is None):
             raise ValueError("a checkpoint needs its dataset, and a dataset its checkpoint")
+        if from_checkpoint and self.search_scores is not None:
+            raise ValueError("search_scores goes with scores; a checkpoint is scored on the search samples itself")
 
 
 @dataclass(frozen=True)
@@ -72,6 +81,25 @@ class BodyLeftRightConfig:
 
 
 @dataclass(frozen=True)
+class EnsembleConfig:
+    """A weighted fusion of ``networks`` (which must hold the same samples: aligned by id).
+
+    weights: named fixed weightings, one weight per network, each summing to 1 (e.g. ``equal``).
+    """
+
+    networks: tuple[str, ...]
+    weights: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.networks) < 2:
+            raise ValueError(f"networks: an ensemble needs at least two networks, got {list(self.networks)}")
+        if len(set(self.networks)) != len(self.networks):
+            raise ValueError(f"networks: {list(self.networks)} names a network twice")
+        for name, weights in self.weights.items():
+            fusion.check_weights(weights, len(self.networks), what=f"weights.{name}")
+
+
+@dataclass(frozen=True)
 class SearchConfig:
     enabled: bool = True
     step: float = 0.01
@@ -91,14 +119,31 @@ class FusionSearchConfig:
     report_k: int = 3
     body_hands: BodyHandsConfig | None = field(default_factory=BodyHandsConfig)
     body_left_right: BodyLeftRightConfig | None = field(default_factory=BodyLeftRightConfig)
+    ensembles: dict[str, EnsembleConfig] = field(default_factory=dict)
     search: SearchConfig = field(default_factory=SearchConfig)
+    search_split: str | None = None
+    search_subset: str | None = None
     out_dir: str = "results/fusion"
     title: str = "Score-level fusion"
 
     def __post_init__(self) -> None:
         if not self.networks:
             raise ValueError("networks: at least one network is needed")
+        if (self.search_split is None) != (self.search_subset is None):
+            raise ValueError("give search_split and search_subset together (the held-out samples), or neither")
+        if self.search_split is not None and (self.search_split, self.search_subset) == (self.split, self.subset):
+            raise ValueError(
+                f"search_split/search_subset are the reported samples ({self.split}/{self.subset}); the weights "
+                f"must come from other samples (a held-out part of the training set), or leave them unset"
+            )
+        if self.search_split is not None:
+            lacking = [name for name, source in self.networks.items()
+                       if source.scores is not None and source.search_scores is None]
+            if lacking:
+                raise ValueError(f"networks {lacking} come from scores files: give each its search_scores file too")
         wanted = []
+        for ensemble, spec in self.ensembles.items():
+            wanted += [(f"ensembles.{ensemble}.networks", name) for name in spec.networks]
         if self.body_hands is not None:
             wanted += [("body_hands.body", self.body_hands.body), ("body_hands.hands", self.body_hands.hands)]
         if self.body_left_right is not None:
@@ -119,15 +164,17 @@ class FusionSearchConfig:
 # Scoring
 
 
-def load_network_scores(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Scores]:
-    """Every configured network's scores, named by its config key."""
+def load_network_scores(config: FusionSearchConfig, *, base: Path = Path("."), search: bool = False) -> dict[str, Scores]:
+    """Every configured network's scores, named by its config key: on the reported samples
+    (split/subset), or with ``search`` on the search samples (search_split/search_subset)."""
+    split, subset = (config.search_split, config.search_subset) if search else (config.split, config.subset)
     scores: dict[str, Scores] = {}
     for name, source in config.networks.items():
         if source.scores is not None:
-            scores[name] = load_scores(base / source.scores).renamed(name)
+            scores[name] = load_scores(base / (source.search_scores if search else source.scores)).renamed(name)
         else:
             scores[name] = score_checkpoint(
-                base / source.checkpoint, base / source.dataset, split=config.split, subset=config.subset,
+                base / source.checkpoint, base / source.dataset, split=split, subset=subset,
                 batch_size=config.batch_size, name=name,
             )
     return scores
@@ -169,8 +216,39 @@ def _timed_search(stacked_names: Sequence[str], stacked: np.ndarray, labels: np.
     return result, time.perf_counter() - started
 
 
-def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig) -> dict[str, Any]:
-    """Tables 6.6-6.8 as data (plus the fused Scores under the private key ``_fused``)."""
+def ensemble_section(name: str, spec: EnsembleConfig, scores: dict[str, Scores], config: FusionSearchConfig,
+                     search_scores: dict[str, Scores] | None, fused: dict[str, Scores]) -> dict[str, Any]:
+    """One configured ensemble: its networks alone, each fixed weighting, and the searched weights,
+    all on the same reported samples. ``search_scores`` (the held-out samples) is where the search
+    runs when given; otherwise it runs on the reported samples and its row says it was tuned there."""
+    k = config.report_k
+    aligned = fusion.align([scores[network] for network in spec.networks])
+    where = f"{config.split}/{config.subset} ({len(aligned[0])})"
+    rows = [_row(network, s, k, samples=where) for network, s in zip(spec.networks, aligned)]
+    for label, weights in spec.weights.items():
+        fused[f"{name} ({label})"] = fusion.fuse(aligned, weights, name=f"{name} ({label})")
+        rows.append(_row(f"{name} ({label})", fused[f"{name} ({label})"], k,
+                         weights=_weights_label(spec.networks, weights), samples=where))
+    section: dict[str, Any] = {"networks": list(spec.networks), "num_samples": len(aligned[0]), "rows": rows}
+    if config.search.enabled and len(aligned[0]):
+        held_out = search_scores is not None
+        source = fusion.align([search_scores[network] for network in spec.networks]) if held_out else aligned
+        stacked = np.stack([s.scores for s in source])
+        result, warm = _timed_search(spec.networks, stacked, source[0].labels, config.search)
+        label = f"{name} (searched)"
+        fused[label] = fusion.fuse(aligned, fusion.renormalised(result.best_weights), name=label)
+        searched_on = f"{config.search_split}/{config.search_subset}" if held_out else f"{config.split}/{config.subset}"
+        rows.append(_row(label, fused[label], k, weights=_weights_label(spec.networks, result.best_weights),
+                         samples=where, tuned=not held_out) | {"weights_from": f"{searched_on} ({len(source[0])})"})
+        section["search"] = result.to_dict() | {"seconds_compiled": warm, "samples": searched_on,
+                                                "held_out": held_out}
+    return section
+
+
+def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
+                  search_scores: dict[str, Scores] | None = None) -> dict[str, Any]:
+    """Tables 6.6-6.8 and the configured ensembles as data (plus the fused Scores under the private
+    key ``_fused``). ``search_scores``: the networks on the search samples, for the ensembles."""
     k = config.report_k
     report: dict[str, Any] = {
         "title": config.title,
@@ -258,6 +336,9 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig) -> dict
         report["table_6_8_rule"] = section
         table_6_8.append(dict(section["rows"][0]))
     report["table_6_8"] = table_6_8
+    if config.ensembles:
+        report["ensembles"] = {name: ensemble_section(name, spec, scores, config, search_scores, fused)
+                               for name, spec in config.ensembles.items()}
     report["_fused"] = fused
     return report
 
@@ -298,11 +379,25 @@ def markdown_table(rows: Sequence[dict[str, Any]], k: int) -> list[str]:
     return lines
 
 
+def ensemble_table(rows: Sequence[dict[str, Any]], k: int) -> list[str]:
+    """Model | weights | weights from | Top1 % | TopK % | N | samples."""
+    lines = [f"| Model | weights | weights from | Top1 % | Top{k} % | N | samples |", "|---|---|---|---:|---:|---:|---|"]
+    for row in rows:
+        origin = row.get("weights_from") or ("configured" if row.get("weights") else "")
+        model = row["model"] + (" (weights tuned here)" if row.get("tuned_on_these_samples") else "")
+        lines.append(
+            f"| {model} | {_weights_text(row.get('weights'))} | {origin} | {_pct(row['top1'])} | "
+            f"{_pct(row[f'top{k}'])} | {row['num_samples']} | {row.get('samples', '')} |"
+        )
+    return lines
+
+
 def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion: dict[str, Any] | None = None) -> list[str]:
     """The fusion part of a report (Tables 6.6-6.8) as Markdown lines."""
     k = report["report_k"]
     h = "#" * heading_level
-    lines = [f"{h} Table 6.6: single networks after fine-tuning", "",
+    thesis_networks = any(row.get("thesis") for row in report["table_6_6"])
+    lines = [f"{h} " + ("Table 6.6: single networks after fine-tuning" if thesis_networks else "Single networks"), "",
              *markdown_table(report["table_6_6"], k), ""]
     if "table_6_7" in report:
         section = report["table_6_7"]
@@ -336,6 +431,18 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion
                 f"({r['num_samples']} samples)" for name, r in per.items()
             )
             lines += [f"Per-combination search ({section['search']['seconds']:.3f} s in all): {detail}.", ""]
+    for name, section in report.get("ensembles", {}).items():
+        lines += [f"{h} Ensemble {name}: {' + '.join(section['networks'])}", "",
+                  f"All rows on the same {section['num_samples']} samples.", "",
+                  *ensemble_table(section["rows"], k), ""]
+        if "search" in section:
+            search = section["search"]
+            lines += [
+                f"Grid search (step {report['search']['step']}) on {search['samples']} ({search['num_samples']} samples"
+                + (", held out from the reported ones" if search["held_out"] else ", the reported samples themselves")
+                + f"): {search['grid_points']} weightings, best {_weights_text(search['best_weights'])} with top-1 "
+                f"{100.0 * search['top1']:.2f} % there, shared by {search['grid_points_with_best_top1']} grid points.", "",
+            ]
     if confusion:
         lines += [f"{h} Confusion matrices", ""]
         for name, files in confusion.items():
@@ -378,7 +485,10 @@ def write_outputs(report: dict[str, Any], scores: dict[str, Scores], out_dir: Pa
 
 def run(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Any]:
     scores = load_network_scores(config, base=base)
-    report = fusion_report(scores, config)
+    search_scores = None
+    if config.search_split is not None and config.ensembles:
+        search_scores = load_network_scores(config, base=base, search=True)
+    report = fusion_report(scores, config, search_scores)
     return write_outputs(report, scores, base / config.out_dir)
 
 

@@ -325,3 +325,97 @@ def test_fusion_search_config_errors_name_the_field(tmp_path, capsys) -> None:
     assert fusion_search.main([str(tmp_path / "bad.yaml")]) == 2
     err = capsys.readouterr().err
     assert "bad.yaml:1" in err and "body_hands.hands names network 'hands'" in err
+
+
+def _stream_scores(folder, samples: int, seed: int, prefix: str) -> dict[str, str]:
+    """Four 'streams' on the same samples: joint and bone informative, the motions noise."""
+    from jaxshift.evaluate import save_scores
+
+    rng = np.random.default_rng(seed)
+    ids = np.array([f"{prefix}{i:03d}" for i in range(samples)])
+    labels = np.arange(samples) % 4
+    paths = {}
+    for name, signal in (("joint", 1.5), ("bone", 1.0), ("joint_motion", 0.0), ("bone_motion", 0.0)):
+        logits = rng.normal(size=(samples, 4)) + signal * np.eye(4)[labels]
+        probabilities = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+        path = folder / f"{prefix}{name}.npz"
+        save_scores(Scores(ids, labels, probabilities, CLASSES, name), path)
+        paths[name] = str(path)
+    return paths
+
+
+def test_ensembles_search_weights_on_held_out_samples_and_report_them_on_others(tmp_path, monkeypatch) -> None:
+    import json
+    import sys
+
+    from experiments import fusion_search
+    from jaxshift.config import build
+    from jaxshift.evaluate import load_scores
+
+    test = _stream_scores(tmp_path, 40, seed=1, prefix="test")
+    held_out = _stream_scores(tmp_path, 24, seed=2, prefix="val")
+    streams = ["joint", "bone", "joint_motion", "bone_motion"]
+    config = {
+        "networks": {name: {"scores": test[name], "search_scores": held_out[name]} for name in streams},
+        "split": "xview_val", "subset": "test", "search_split": "xview_val", "search_subset": "val",
+        "report_k": 2, "body_hands": None, "body_left_right": None,
+        "ensembles": {"four": {"networks": streams, "weights": {"equal": [0.25] * 4}}},
+        "search": {"step": 0.25, "secondary_k": 2},
+        "out_dir": str(tmp_path / "out"),
+    }
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    data = fusion_search.run(build(fusion_search.FusionSearchConfig, config))
+    section = data["ensembles"]["four"]
+    assert [row["model"] for row in section["rows"]] == streams + ["four (equal)", "four (searched)"]
+    assert {row["num_samples"] for row in section["rows"]} == {40}
+    searched = section["rows"][-1]
+    assert searched["weights_from"] == "xview_val/val (24)" and not searched["tuned_on_these_samples"]
+    # The weights are the held-out samples' best, not the reported samples' best ...
+    val_scores = [load_scores(held_out[name]).renamed(name) for name in streams]
+    test_scores = [load_scores(test[name]).renamed(name) for name in streams]
+    on_val = fusion.grid_search(val_scores, step=0.25, secondary_k=2)
+    assert section["search"]["best_weights"] == dict(zip(streams, on_val.best_weights))
+    assert section["search"]["held_out"] and section["search"]["num_samples"] == 24
+    # ... and the searched row's accuracy is those weights applied to the reported samples.
+    expected = compute_metrics(fusion.fuse(test_scores, fusion.renormalised(on_val.best_weights)), topk=(1, 2))
+    assert searched["top1"] == pytest.approx(100 * expected.top1)
+    equal = compute_metrics(fusion.fuse(test_scores, [0.25] * 4), topk=(1,))
+    assert section["rows"][4]["top1"] == pytest.approx(100 * equal.top1)
+    markdown = (tmp_path / "out" / "report.md").read_text()
+    assert "## Ensemble four: joint + bone + joint_motion + bone_motion" in markdown
+    assert "held out from the reported ones" in markdown and "## Single networks" in markdown
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["ensembles"]["four"]["num_samples"] == 40
+
+    # Without search samples the search runs on the reported samples, and its row says so.
+    plain = {key: value for key, value in config.items() if key not in ("search_split", "search_subset")}
+    plain["networks"] = {name: {"scores": test[name]} for name in streams}
+    section = fusion_search.run(build(fusion_search.FusionSearchConfig, plain))["ensembles"]["four"]
+    assert section["rows"][-1]["tuned_on_these_samples"] and not section["search"]["held_out"]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"search_subset": "test"}, "search_split/search_subset are the reported samples"),
+        ({"search_subset": None}, "give search_split and search_subset together"),
+        ({"networks": {"joint": {"scores": "j.npz"}, "bone": {"scores": "b.npz", "search_scores": "bv.npz"}}},
+         r"networks \['joint'\] come from scores files: give each its search_scores"),
+        ({"ensembles": {"two": {"networks": ["joint", "hand"]}}}, "ensembles.two.networks names network 'hand'"),
+        ({"ensembles": {"two": {"networks": ["joint", "bone"], "weights": {"equal": [0.5, 0.6]}}}},
+         "weights.equal: weights must sum to 1"),
+        ({"ensembles": {"one": {"networks": ["joint"]}}}, "an ensemble needs at least two networks"),
+    ],
+)
+def test_ensemble_config_errors(change, message) -> None:
+    from experiments import fusion_search
+    from jaxshift.config import ConfigError, build
+
+    config = {
+        "networks": {"joint": {"scores": "j.npz", "search_scores": "jv.npz"},
+                     "bone": {"scores": "b.npz", "search_scores": "bv.npz"}},
+        "split": "xview_val", "subset": "test", "search_split": "xview_val", "search_subset": "val",
+        "body_hands": None, "body_left_right": None,
+        "ensembles": {"two": {"networks": ["joint", "bone"], "weights": {"equal": [0.5, 0.5]}}},
+    } | change
+    with pytest.raises(ConfigError, match=message):
+        build(fusion_search.FusionSearchConfig, config)

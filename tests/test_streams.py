@@ -208,3 +208,35 @@ def test_score_checkpoint_applies_the_trained_stream_and_refuses_another(tmp_pat
     with pytest.raises(ScoresError, match="trained on the 'bone' input stream and cannot score 'joint' input"):
         score_checkpoint(ckpt, path, split="subjects", subset="val", batch_size=2, stream="joint")
     assert len(score_checkpoint(ckpt, path, split="subjects", subset="val", batch_size=2, stream="bone")) == 2
+
+
+# ----------------------------------------------------------------------------------------------
+# the shipped recipes
+
+
+def test_every_shipped_experiment_config_loads():
+    from pathlib import Path
+
+    from experiments import fusion_search, reproduce
+    from jaxshift.config import load_yaml, to_dict
+
+    folder = Path(__file__).resolve().parents[1] / "experiments" / "configs"
+    kinds = {"fusion": fusion_search.FusionSearchConfig, "reproduce": reproduce.ReproduceConfig}
+    loaded = {path.stem: load_yaml(kinds.get(path.stem.split("_")[0], train.TrainConfig), path)
+              for path in sorted(folder.glob("*.yaml"))}
+    streams = {name: loaded[f"nw_ucla_{name}"] for name in INPUT_STREAMS}
+    assert {name: config.data.stream for name, config in streams.items()} == {name: name for name in INPUT_STREAMS}
+    # One recipe for the four streams: only the stream differs, and nothing selects on the test view.
+    recipes = [to_dict(dataclasses.replace(config, data=dataclasses.replace(config.data, stream="joint")))
+               for config in streams.values()]
+    assert all(recipe == recipes[0] for recipe in recipes)
+    joint = streams["joint"]
+    assert (joint.data.split, joint.data.train_subset, joint.data.val_subset) == ("xview_val", "train", "val")
+    base = loaded["nw_ucla"]
+    assert (joint.epochs, joint.optim, joint.data.batch_size) == (base.epochs, base.optim, base.data.batch_size)
+    fusion_config = loaded["fusion_nw_ucla"]
+    assert set(fusion_config.networks) == set(INPUT_STREAMS)
+    assert (fusion_config.subset, fusion_config.search_subset) == ("test", "val")
+    assert fusion_config.ensembles["four_stream"].weights["equal"] == (0.25,) * 4
+    for name, config in fusion_config.networks.items():
+        assert config.checkpoint == f"runs/nw_ucla_{name}/best.ckpt"
