@@ -20,7 +20,8 @@ and the good ones are still written. The summary at the end lists both.
 
 Exit status of ``python -m data_tools.build``: 0 every source file was read (dropped sequences and
 files left out on purpose do not count); 3 the datasets were written without the bad files the summary
-lists; 2 the build could not start or, with ``--strict``, some file was bad and nothing was written.
+lists; 2 the build could not start, or nothing was written because (``--strict``) some file was bad or
+every file was.
 """
 
 from __future__ import annotations
@@ -135,7 +136,8 @@ class BuildResult:
 
     read: sequences the source delivered; excluded: those removed by ``exclude_classes``.
     failures: (file, message) of bad source files skipped; skipped: (file, reason) left out on purpose.
-    written: False when a strict build found bad files and wrote nothing.
+    written: False when nothing was written, for the reason ``not_written``: a strict build found bad
+    files, or every sequence the source delivered was bad.
     """
 
     groups: dict[str, GroupResult]
@@ -144,6 +146,7 @@ class BuildResult:
     failures: list[tuple[str, str]] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)
     written: bool = True
+    not_written: str = ""
 
     @property
     def exit_status(self) -> int:
@@ -185,7 +188,7 @@ class BuildResult:
                 parts = ", ".join(f"{subset or 'unused'} {count}" for subset, count in sorted(counts.items()))
                 lines.append(f"      split {split}: {parts}")
         if not self.written:
-            lines.append(f"bad files: {len(self.failures)}; --strict: nothing written (existing outputs left as they were)")
+            lines.append(f"bad files: {len(self.failures)}; {self.not_written}: nothing written (existing outputs left as they were)")
         elif self.failures:
             lines.append(f"bad files skipped: {len(self.failures)}; the datasets were written without them "
                          f"(exit status {EXIT_PARTIAL}; --strict writes nothing instead)")
@@ -273,7 +276,8 @@ def build_datasets(
     Raises BuildError (or the reader's / schema's error) when the build cannot start; sequences
     that cannot be used never raise, they are counted in the result, and a source file that cannot be
     read (whatever the exception) is listed in ``failures``. strict: with any failure, write nothing
-    (``written`` False) after reading everything, so the summary lists every bad file.
+    (``written`` False) after reading everything, so the summary lists every bad file. A source of which
+    every sequence was bad writes nothing either (an empty dataset would pass for a build that worked).
     """
     source = _open_source(config.source)
     layout = get_layout(source.info.layout)
@@ -306,6 +310,7 @@ def build_datasets(
         skipped=source.skipped,
     )
     samples: dict[str, list[Sequence]] = {group: [] for group in config.groups}
+    usable = 0  # sequences that reached the groups, dropped or not
     total = source.total if config.limit is None or source.total is None else min(source.total, config.limit)
     with Progress(total, "build", unit="seq", stream=stream, enabled=show_progress) as bar:
         for sequence in source.sequences:
@@ -330,6 +335,7 @@ def build_datasets(
                 result.failures.append((name, unexpected_failure(f"{name} (sample '{sequence.sample_id}')", error)))
                 bar.update(1, bad_files=len(source.failures))
                 continue
+            usable += 1
             for group, outcome in outcomes.items():
                 if isinstance(outcome, str):
                     result.groups[group].dropped[outcome] += 1
@@ -337,8 +343,10 @@ def build_datasets(
                     samples[group].append(outcome)
             bar.update(1, bad_files=len(source.failures))
 
-    if strict and result.failures:
+    if result.failures and (strict or usable == 0):
+        # An empty dataset from a source of bad files would look like a build that worked.
         result.written = False
+        result.not_written = "--strict" if strict else "no source file could be read"
         for group, group_samples in samples.items():
             result.groups[group].kept = len(group_samples)
         return result
@@ -446,8 +454,8 @@ def main(argv: list[str] | None = None) -> int:
         description="Build fixed-length, complete, body-frame datasets (one per joint group) from a raw "
         "jaxshift dataset or a reader source, as a YAML config describes (see docs/data.md).",
         epilog=f"exit status: {EXIT_OK} every source file was read; {EXIT_PARTIAL} written, but the bad files "
-        f"the summary lists were skipped; {EXIT_ERROR} the build could not start, or --strict found a bad file "
-        "and wrote nothing. Sequences dropped by preprocessing and files left out on purpose (e.g. an NTU "
+        f"the summary lists were skipped; {EXIT_ERROR} the build could not start, or nothing was written "
+        "because --strict found a bad file or every file was bad. Sequences dropped by preprocessing and files left out on purpose (e.g. an NTU "
         "missing-skeleton list) do not count as bad.",
     )
     parser.add_argument("config", help="build config YAML, e.g. data_tools/configs/hrc_groups.yaml")
@@ -477,7 +485,7 @@ def main(argv: list[str] | None = None) -> int:
         summary_path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"wrote {summary_path}")
     if not result.written:
-        print(f"error: --strict: {len(result.failures)} bad source files (listed above); nothing written", file=sys.stderr)
+        print(f"error: {result.not_written}: {len(result.failures)} bad source files (listed above); nothing written", file=sys.stderr)
     return result.exit_status
 
 

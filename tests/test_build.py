@@ -336,3 +336,22 @@ def test_help_documents_strict_and_the_exit_statuses(capsys):
     out = " ".join(capsys.readouterr().out.split())
     assert "--strict fail on any bad source file" in out
     assert "exit status: 0 every source file was read; 3 written, but the bad files the summary lists were skipped; 2" in out
+
+
+def test_a_source_of_only_bad_files_writes_nothing_and_exits_2(tmp_path, capsys):
+    import pickle
+
+    path = _pyskl_source(tmp_path)
+    with open(path, "rb") as handle:
+        document = pickle.load(handle)
+    document["annotations"] = document["annotations"][1:3]  # only the two bad ones
+    with open(path, "wb") as handle:
+        pickle.dump(document, handle)
+    config_path = tmp_path / "bad.yaml"
+    config_path.write_text(yaml.safe_dump({"source": {"format": "pyskl", "path": str(path)},
+                                           "output": str(tmp_path / "bad_{group}.h5"), "groups": ["ntu"], "raw": True}))
+    assert main([str(config_path), "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert "bad files: 2; no source file could be read: nothing written" in captured.out
+    assert "error: no source file could be read: 2 bad source files" in captured.err
+    assert not (tmp_path / "bad_ntu.h5").exists()
