@@ -1,7 +1,7 @@
 """Live frame sources for ``jaxshift.stream``: what a pose stack writes, one ``Frame`` at a time.
 
 * ``follow_openpose_dir``: a folder that OpenPose fills with ``--write_json``. Files are taken in
-  frame-number order (``openpose.sequence_frames``), parsed with ``openpose.read_openpose_frame`` and
+  frame-number order (the number in the name, as the reader orders them), parsed with ``openpose.read_openpose_frame`` and
   mapped to ``wholebody`` as the OpenPose reader maps them: BODY_25 (or COCO-18) + both hands, 3D
   keypoints times ``scale_3d``, or 2D pixels lifted with the frame's depth image (``data_tools.lift``,
   the reader's depth options). The main person is chosen by ``keypoints.track_main_person`` over the
@@ -16,8 +16,10 @@ the gap and decides "unknown" instead of carrying an old label over it.
 
 from __future__ import annotations
 
+import heapq
 import json
 import math
+import os
 import re
 import sys
 import threading
@@ -58,13 +60,15 @@ from data_tools.readers.mediapipe import (
     holistic_wholebody,
 )
 from data_tools.readers.openpose import (
-    _BODY_INDEX,  # the reader's BODY_25 / COCO-18 -> wholebody table; openpose.py has no per-person mapping function
+    # The reader's BODY_25 / COCO-18 -> wholebody table and its frame-number pattern: openpose.py has no
+    # public per-person mapping or per-file frame number, and these must not drift from the reader's.
+    _BODY_INDEX,
+    _FRAME_NUMBER,
     BODY_POINTS,
     HAND_POINTS,
     OpenPoseFrame,
     OpenPosePerson,
     read_openpose_frame,
-    sequence_frames,
 )
 
 WHOLEBODY = get_layout("wholebody")
@@ -78,6 +82,7 @@ POSE_LANDMARK_NAMES = (
     "LEFT_HEEL", "RIGHT_HEEL", "LEFT_FOOT_INDEX", "RIGHT_FOOT_INDEX",
 )
 _TRAILING_NUMBER = re.compile(r"(\d+)\D*$")
+_RESCAN_NS = 2_000_000_000
 
 
 def _report_to_stderr(file: str, message: str) -> None:
@@ -96,6 +101,7 @@ class _LiveDepth:
         self.windows, self.rules = source.settings.per_joint("wholebody")
         self.array: np.ndarray | None = None
         self.files: dict[int, Path] = {}
+        self.stamp: int | None = None
         if source.depth.is_file():
             try:
                 self.array = np.load(source.depth, mmap_mode="r", allow_pickle=False)
@@ -111,10 +117,14 @@ class _LiveDepth:
                 raise ReadError(self.source.depth, "", f"holds {len(self.array)} depth images; frame {number} has none")
             return np.asarray(self.array[number])
         if number not in self.files:
-            for file in self.source.depth.glob("*.npy"):
-                match = _TRAILING_NUMBER.search(file.stem)
-                if match:
-                    self.files.setdefault(int(match.group(1)), file)
+            stamp = self.source.depth.stat().st_mtime_ns
+            if stamp != self.stamp or time.time_ns() - stamp <= _RESCAN_NS:  # as in _Follower.scan
+                self.stamp = stamp
+                with os.scandir(self.source.depth) as entries:
+                    for entry in entries:
+                        match = _TRAILING_NUMBER.search(entry.name.removesuffix(".npy")) if entry.name.endswith(".npy") else None
+                        if match:
+                            self.files.setdefault(int(match.group(1)), Path(entry.path))
         file = self.files.get(number)
         if file is None:
             return None
@@ -281,105 +291,136 @@ def follow_openpose_dir(  # type: ignore[type-var]
 ) -> Iterator[Frame]:
     """Follow ``folder`` as OpenPose writes it; one wholebody ``Frame`` per frame file, in frame order.
 
-    variant, body, depth options, scale_3d, min_confidence, gate: as for ``read_openpose`` (2D needs
-    ``depth`` + ``intrinsics``: a ``.npy`` (T, H, W) indexed by frame number, or a folder of per-frame
-    ``.npy`` files ending in the frame number). timestamp = frame number / fps.
-    from_start: False skips the files already there (only frames written from now on).
+    Files are OpenPose's ``<name>_<frame number>_keypoints.json``. variant, body, depth options,
+    scale_3d, min_confidence, gate: as for ``read_openpose`` (2D needs ``depth`` + ``intrinsics``: a
+    ``.npy`` (T, H, W) indexed by frame number, or a folder of per-frame ``.npy`` files whose names end
+    in the frame number). timestamp = frame number / fps.
+    from_start: False leaves out the files already there when this is called.
     A file that is not valid JSON yet is retried each poll until it has stayed unchanged for
-    ``settle_seconds``, then reported; so is a missing depth image. A malformed frame, or one that
-    arrives after a later frame was delivered, is reported with ``report(file, message)`` (stderr by
+    ``settle_seconds``, then reported; so is a missing depth image. A malformed frame, or one whose
+    number is not after the last delivered one, is reported with ``report(file, message)`` (stderr by
     default), appended to ``skipped`` and left out; the frames after it go on.
     Stops when ``stop`` is set, or after ``idle_seconds`` without a new frame (None: never).
+    The folder, depth images and options are checked here, before the first frame is asked for.
     """
     root = require_dir(folder, "OpenPose --write_json frames")
     source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
     mapper = _OpenPoseMapper(root, variant, body, None if source is None else _LiveDepth(source), scale_3d,
                              min_confidence, fps, gate, track_frames)
-    done: set[Path] = set()
-    last = -math.inf
+    follower = _Follower(root, mapper, settle_seconds, skipped, report)
     if not from_start:
-        for number, file in _listing(root):
-            done.add(file)
-            last = max(last, number)
-    waiting: dict[Path, _Waiting] = {}
-    folder_stamp: int | None = None
-    listing: list[tuple[int, Path]] = []
-    last_progress = time.monotonic()
+        follower.scan(deliver=False)
+    return follower.frames(poll_seconds, idle_seconds, stop)
 
-    def skip(file: Path, message: str) -> None:
-        done.add(file)
-        waiting.pop(file, None)
-        if skipped is not None:
-            skipped.append((str(file), message))
-        report(str(file), message)
 
-    while not (stop is not None and stop.is_set()):
-        stamp = root.stat().st_mtime_ns
-        if stamp != folder_stamp:  # a new file changes the folder's time stamp: list it only then
-            folder_stamp, listing = stamp, _listing(root)
-        progressed = False
-        for number, file in listing:
-            if file in done:
-                continue
-            if number <= last:
-                skip(file, f"frame {number} arrived after frame {int(last)} had been delivered; frames are delivered in order")
-                continue
-            now = time.monotonic()
-            if not _complete_json(file):
-                if not _settled(file, waiting, settle_seconds, now):
-                    break  # later frames wait for this one, to keep the order
-                try:
-                    read_openpose_frame(file)
-                    message = "the file changed while it was read"
-                except ReadError as error:
-                    message = str(error)
-                skip(file, f"{message} (unchanged for {settle_seconds:g} s, so not a file still being written)")
-                progressed = True
-                continue
-            try:
-                parsed = read_openpose_frame(file)
-                image = None
-                if mapper.needs_depth(parsed):
-                    image = mapper.depth.image(number)  # type: ignore[union-attr]
-                    if image is None:
-                        if not _settled(file, waiting, settle_seconds, now):
-                            break
-                        skip(file, f"no depth image for frame {number} in {mapper.depth.source.depth} "  # type: ignore[union-attr]
-                             f"after {settle_seconds:g} s")
-                        progressed = True
-                        continue
-                frame = mapper.frame(number, parsed, image)
-            except ReadError as error:
-                if error.path == str(root):
-                    raise  # the stream's configuration, not this frame, is wrong
-                skip(file, str(error))
-                progressed = True
-                continue
-            except ValueError as error:  # Frame's own checks (e.g. a score above 1)
-                skip(file, f"{file}: {error}")
-                progressed = True
-                continue
-            done.add(file)
-            waiting.pop(file, None)
-            last = number
-            progressed = True
-            yield frame
-        if progressed:
-            last_progress = time.monotonic()
-        elif idle_seconds is not None and time.monotonic() - last_progress >= idle_seconds:
+class _Follower:
+    """The folder's state: names already seen, frames waiting in frame order, the last one delivered."""
+
+    def __init__(self, root: Path, mapper: _OpenPoseMapper, settle_seconds: float,
+                 skipped: list[tuple[str, str]] | None, report: Callable[[str, str], None]) -> None:
+        self.root = root
+        self.mapper = mapper
+        self.settle_seconds = settle_seconds
+        self.skipped = skipped
+        self.report = report
+        self.known: set[str] = set()
+        self.queue: list[tuple[int, Path]] = []  # heap by frame number
+        self.last = -1
+        self.stamp: int | None = None
+        self.waiting: dict[Path, _Waiting] = {}
+
+    def skip(self, file: Path, message: str) -> None:
+        self.waiting.pop(file, None)
+        if self.skipped is not None:
+            self.skipped.append((str(file), message))
+        self.report(str(file), message)
+
+    def scan(self, deliver: bool = True) -> None:
+        """Queue the frame files that appeared since the last scan; ``deliver`` False marks them as
+        already delivered. A new file changes the folder's time stamp, so an old unchanged stamp means
+        nothing new; a recent one is listed again, since the file system's clock is coarser than a write."""
+        stamp = self.root.stat().st_mtime_ns
+        if stamp == self.stamp and time.time_ns() - stamp > _RESCAN_NS:
             return
-        if not progressed:
+        self.stamp = stamp
+        with os.scandir(self.root) as entries:
+            names = [entry.name for entry in entries if entry.name.endswith(".json") and entry.name not in self.known]
+        for name in names:
+            self.known.add(name)
+            file = self.root / name
+            match = _FRAME_NUMBER.search(name)
+            if match is None:
+                self.skip(file, "no frame number in the file name; expected OpenPose's <name>_<number>_keypoints.json")
+            elif not deliver:
+                self.last = max(self.last, int(match.group(1)))
+            elif int(match.group(1)) <= self.last:
+                self.skip(file, f"frame {int(match.group(1))} is not after frame {self.last}, which was already "
+                          "delivered; frames are delivered in order")
+            else:
+                heapq.heappush(self.queue, (int(match.group(1)), file))
+
+    def frames(self, poll_seconds: float, idle_seconds: float | None, stop: threading.Event | None) -> Iterator[Frame]:
+        last_progress = time.monotonic()
+        while not (stop is not None and stop.is_set()):
+            self.scan()
+            progressed = False
+            while self.queue and not (stop is not None and stop.is_set()):
+                number, file = self.queue[0]
+                outcome = self.take(number, file)
+                if outcome is None:
+                    break  # later frames wait for this one, to keep the order
+                heapq.heappop(self.queue)
+                progressed = True
+                if isinstance(outcome, Frame):
+                    self.last = number
+                    yield outcome
+            if progressed:
+                last_progress = time.monotonic()
+                continue
+            if idle_seconds is not None and time.monotonic() - last_progress >= idle_seconds:
+                return
             if stop is not None:
                 stop.wait(poll_seconds)
             else:
                 time.sleep(poll_seconds)
 
-
-def _listing(root: Path) -> list[tuple[int, Path]]:
-    """(frame number, file) of the folder in frame order; empty while OpenPose has written nothing."""
-    if not any(entry.suffix == ".json" for entry in root.iterdir()):
-        return []
-    return sequence_frames(root)
+    def take(self, number: int, file: Path) -> Frame | bool | None:
+        """The Frame of one file; None: not ready yet (retry); False: reported and skipped."""
+        now = time.monotonic()
+        if not _complete_json(file):
+            if not _settled(file, self.waiting, self.settle_seconds, now):
+                return None
+            try:
+                read_openpose_frame(file)
+                message = f"{file}: the file changed while it was read"
+            except ReadError as error:
+                message = str(error)
+            self.skip(file, f"{message} (unchanged for {self.settle_seconds:g} s, so not a file still being written)")
+            return False
+        mapper = self.mapper
+        try:
+            parsed = read_openpose_frame(file)
+            image = None
+            if mapper.needs_depth(parsed):
+                assert mapper.depth is not None
+                image = mapper.depth.image(number)
+                if image is None:
+                    if not _settled(file, self.waiting, self.settle_seconds, now):
+                        return None
+                    self.skip(file, f"no depth image for frame {number} in {mapper.depth.source.depth} "
+                              f"after {self.settle_seconds:g} s")
+                    return False
+            frame = mapper.frame(number, parsed, image)
+        except ReadError as error:
+            if error.path == str(self.root):
+                raise  # the stream's configuration, not this frame, is wrong
+            self.skip(file, str(error))
+            return False
+        except ValueError as error:  # Frame's own checks (e.g. a score above 1)
+            self.skip(file, f"{file}: {error}")
+            return False
+        self.waiting.pop(file, None)
+        return frame
 
 
 # ------------------------------------------------------------------------------------ MediaPipe video

@@ -161,12 +161,16 @@ def test_malformed_frames_are_reported_by_file_and_skipped(tmp_path: Path, capsy
     truncated = tmp_path / "take_000000000002_keypoints.json"
     truncated.write_text('{"version": 1.3, "people": [')
     write_frame(tmp_path, 3, [person(offset=3, dims="3d")])
+    unnumbered = tmp_path / "notes.json"
+    unnumbered.write_text("{}")
     skipped: list[tuple[str, str]] = []
     frames = follow(tmp_path, scale_3d=1.0, fps=1.0, settle_seconds=0.1, skipped=skipped)
     assert [frame.timestamp for frame in frames] == [0.0, 3.0]
-    assert [Path(file).name for file, _ in skipped] == [bad.name, truncated.name]
-    assert "4 values per keypoint" in skipped[0][1]
-    assert "invalid JSON" in skipped[1][1] and "unchanged" in skipped[1][1]
+    reasons = {Path(file).name: message for file, message in skipped}
+    assert sorted(reasons) == sorted([bad.name, truncated.name, unnumbered.name])
+    assert "4 values per keypoint" in reasons[bad.name]
+    assert "invalid JSON" in reasons[truncated.name] and "unchanged" in reasons[truncated.name]
+    assert "no frame number" in reasons[unnumbered.name]
     err = capsys.readouterr().err
     assert bad.name in err and truncated.name in err
 
