@@ -150,7 +150,6 @@ class _OpenPoseMapper:
         if body not in ("auto", *BODY_POINTS):
             raise ValueError(f"body must be 'auto', 'body25' or 'coco18', got {body!r}")
         self.folder = folder
-        self.variant = variant
         self.body = None if body == "auto" else body
         self.use_3d: bool | None = {"auto": None, "2d": False, "3d": True}[variant]
         self.depth = depth
@@ -180,7 +179,16 @@ class _OpenPoseMapper:
         """joints (39, 3) of the main person, confidence = OpenPose score (0 where at most min_confidence,
         or where lifting found no depth); ReadError for a frame that contradicts the stream's format."""
         dims = "3d" if self.use_3d else "2d"
-        bodies = [self._body_of(getattr(person, f"pose_{dims}")) for person in frame.people]
+        poses = [getattr(person, f"pose_{dims}") for person in frame.people]
+        for index, pose in enumerate(poses):
+            if pose is None:
+                continue
+            if self.body is None:
+                self.body = "body25" if len(pose) == BODY_POINTS["body25"] else "coco18"
+            if len(pose) != BODY_POINTS[self.body]:
+                raise ReadError(frame.path, f"people[{index}].pose_keypoints_{dims}",
+                                f"expected {BODY_POINTS[self.body]} keypoints ({self.body}) like the earlier frames, got {len(pose)}")
+        bodies = [self._body_of(pose) for pose in poses]
         self.history.append((bodies, [person.person_id for person in frame.people]))
         main = track_main_person([people for people, _ in self.history], ids=[ids for _, ids in self.history],
                                  gate=self.gate)[-1]
@@ -202,12 +210,7 @@ class _OpenPoseMapper:
         # Rows are OpenPose's own: coordinates then the score, so one assembly carries both.
         body = np.zeros((1, BODY_SIZE, width + 1))
         if pose is not None:
-            if self.body is None:
-                self.body = "body25" if len(pose) == BODY_POINTS["body25"] else "coco18"
-            if len(pose) != BODY_POINTS[self.body]:
-                raise ReadError(frame.path, f"people[{index}].pose_keypoints_{dims}",
-                                f"expected {BODY_POINTS[self.body]} keypoints ({self.body}) like the earlier frames, got {len(pose)}")
-            for target, source in enumerate(_BODY_INDEX[self.body]):
+            for target, source in enumerate(_BODY_INDEX[self.body]):  # type: ignore[index]
                 if source >= 0:
                     body[0, target] = pose[source]
         hands = [np.zeros((1, HAND_POINTS, width + 1)) if hand is None else hand[None]

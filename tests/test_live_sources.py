@@ -118,6 +118,16 @@ def test_coco18_pelvis_is_the_midpoint_of_the_hips(tmp_path: Path) -> None:
     assert frame.confidence[WHOLEBODY.index("pelvis")] > 0
 
 
+def test_a_frame_whose_body_format_differs_from_the_earlier_ones_is_skipped(tmp_path: Path) -> None:
+    write_frame(tmp_path, 0, [person(dims="3d")])
+    write_frame(tmp_path, 1, [person(dims="3d"), person(offset=50, dims="3d", body_points=18)])
+    write_frame(tmp_path, 2, [person(offset=2, dims="3d")])
+    skipped: list[tuple[str, str]] = []
+    frames = follow(tmp_path, scale_3d=1.0, fps=1.0, skipped=skipped, report=lambda file, message: None)
+    assert [frame.timestamp for frame in frames] == [0.0, 2.0]
+    assert "people[1].pose_keypoints_3d" in skipped[0][1] and "expected 25 keypoints (body25)" in skipped[0][1]
+
+
 def test_frames_come_in_frame_order_and_nobody_seen_is_a_frame_without_joints(tmp_path: Path) -> None:
     for number in (2, 0, 1):
         write_frame(tmp_path, number, [person(offset=number, dims="3d")] if number != 1 else [])
