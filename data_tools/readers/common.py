@@ -29,6 +29,7 @@ from jaxshift.dataset import DatasetError, DatasetInfo, Sequence, make_sequence
 from jaxshift.skeleton import get_layout
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+BEYOND_FLOAT32 = f"beyond float32 (largest {FLOAT32_MAX:.6g}), the precision the dataset stores; expected a real coordinate"
 
 
 class ReadError(ValueError):
@@ -178,9 +179,7 @@ def require_float32(
         return
     index = tuple(int(i) for i in np.argwhere(bad)[0])
     place = describe(index) if describe else "item " + "".join(f"[{i}]" for i in index)
-    raise ReadError(path, where, f"{what}: {place} is {float(np.asarray(values)[index]):.6g}, "
-                    f"beyond float32 (largest {FLOAT32_MAX:.6g}), the precision the dataset stores; "
-                    "expected a real coordinate")
+    raise ReadError(path, where, f"{what}: {place} is {float(np.asarray(values)[index]):.6g}, {BEYOND_FLOAT32}")
 
 
 def reader_sequence(
@@ -205,8 +204,7 @@ def reader_sequence(
         name = get_layout(layout).joint_names[joint]
         place = f"{where}, " if where else ""
         raise ReadError(path, f"{place}frame {frame} (0-based), person {person}, joint {joint} ({name})",
-                        f"{'xyz'[axis]} = {joints[frame, person, joint, axis]:.6g} is beyond float32 "
-                        f"(largest {FLOAT32_MAX:.6g}), the precision the dataset stores; expected a real coordinate")
+                        f"{'xyz'[axis]} = {joints[frame, person, joint, axis]:.6g} is {BEYOND_FLOAT32}")
     return make_sequence(sample_id, joints, mask, **fields)
 
 
@@ -219,8 +217,7 @@ def parse_float(token: str, path: Path, where: str, what: str, *, float32: bool 
     if not math.isfinite(number):
         raise ReadError(path, where, f"{what}: expected a finite number, got {token[:40]!r}")
     if float32 and overflows_float32(np.float64(number)):
-        raise ReadError(path, where, f"{what}: {token[:40]!r} is beyond float32 (largest {FLOAT32_MAX:.6g}), "
-                        "the precision the dataset stores; expected a real coordinate")
+        raise ReadError(path, where, f"{what}: {token[:40]!r} is {BEYOND_FLOAT32}")
     return number
 
 
