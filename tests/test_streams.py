@@ -167,6 +167,9 @@ def test_a_thesis_joint_group_trains_on_bones(tmp_path):
     assert np.all(prepared.train.x[..., wrist, :] == 0)
     meta = train._meta(prepared, epoch=1, step=3, val={})
     assert meta["stream"] == "bone" and meta["train_config"]["data"]["stream"] == "bone"
+    # The checkpoint the run writes with that meta reads back as a bone network.
+    saved = checkpoint.save(tmp_path / "bone.ckpt", params=prepared.params, state=prepared.state, meta=meta)
+    assert checkpoint_stream(checkpoint.load(saved).meta) == "bone"
 
 
 # ----------------------------------------------------------------------------------------------
