@@ -483,13 +483,82 @@ def write_outputs(report: dict[str, Any], scores: dict[str, Scores], out_dir: Pa
     return data
 
 
+def recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, base: Path = Path(".")) -> tuple[dict[str, Any] | None, str]:
+    """(the live recognition config of this run's ensembles, a note): ``jaxshift.stream.RecognitionConfig``
+    data with the checkpoints, the preprocessing their group datasets record, a window as long as the
+    body samples' median time span, and the searched weights (else the configured ones). None, with
+    the reason in the note, when the networks lack checkpoints or their datasets a recorded preprocessing."""
+    from jaxshift.dataset import open_dataset
+
+    rules = []
+    if config.body_left_right is not None:
+        rule = config.body_left_right
+        rules.append(("body_left_right", (rule.body, rule.left, rule.right)))
+    if config.body_hands is not None:
+        rules.append(("body_hands", (config.body_hands.body, config.body_hands.hands)))
+    usable = [(kind, names) for kind, names in rules if all(config.networks[n].checkpoint for n in names)]
+    if not usable:
+        return None, "no recognition.yaml: the fused networks come from scores files, not checkpoints"
+    names = list(dict.fromkeys(name for _, members in usable for name in members))
+    recorded, spans = {}, []
+    for name in names:
+        with open_dataset(base / config.networks[name].dataset) as dataset:
+            recorded[name] = dataset.info.preprocess
+            if name == usable[0][1][0]:
+                spans = [sample.frame_time[-1] - sample.frame_time[0] for sample in dataset]
+    lacking = [name for name, value in recorded.items() if value is None]
+    if lacking:
+        return None, (f"no recognition.yaml: the datasets of {lacking} record no preprocessing (rebuild them "
+                      f"with data_tools.build)")
+    if len({json.dumps(value, sort_keys=True) for value in recorded.values()}) > 1:
+        return None, f"no recognition.yaml: the networks' datasets were preprocessed differently: {recorded}"
+    data: dict[str, Any] = {
+        "networks": {name: str(base / config.networks[name].checkpoint) for name in names},
+        "preprocess": recorded[names[0]],
+        "window": {"seconds": round(float(np.median(spans)), 3) if len(spans) and np.median(spans) > 0 else 1.0},
+        "combine": usable[0][0],
+    }
+    for kind, _ in usable:
+        spec = to_dict(getattr(config, kind))
+        search = report.get("table_6_8_rule" if kind == "body_left_right" else "table_6_7", {}).get("search")
+        if search is not None and kind == "body_left_right":
+            spec["weights"] = search["best_weights"]
+        elif search is not None:
+            spec["weights"] = list(fusion.renormalised(tuple(search["best_weights"][n] for n in (spec["body"], spec["hands"]))))
+        data[kind] = spec
+    return data, "weights searched on the reported samples" if config.search.enabled else "the configured weights"
+
+
+def write_recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, base: Path = Path(".")) -> Path | None:
+    """``out_dir/recognition.yaml`` for ``python -m experiments.recognize`` (see :func:`recognition_config`)."""
+    import yaml
+
+    from jaxshift.config import build
+    from jaxshift.stream import RecognitionConfig
+
+    data, note = recognition_config(config, report, base=base)
+    if data is None:
+        print(note, file=sys.stderr)
+        return None
+    path = base / config.out_dir / "recognition.yaml"
+    build(RecognitionConfig, data, source=str(path))  # what recognize will load must load
+    header = (f"# Live recognition with this run's networks: python -m experiments.recognize {path} --stdin\n"
+              f"# Written by experiments.fusion_search ({note}); preprocess: as the group datasets record it;\n"
+              f"# window: the body samples' median time span. combine: body_left_right or body_hands.\n")
+    path.write_text(header + yaml.safe_dump(data, sort_keys=False))
+    print(f"wrote {path}", file=sys.stderr)
+    return path
+
+
 def run(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Any]:
     scores = load_network_scores(config, base=base)
     search_scores = None
     if config.search_split is not None and config.ensembles:
         search_scores = load_network_scores(config, base=base, search=True)
     report = fusion_report(scores, config, search_scores)
-    return write_outputs(report, scores, base / config.out_dir)
+    data = write_outputs(report, scores, base / config.out_dir)
+    write_recognition_config(config, data, base=base)
+    return data
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -282,3 +282,28 @@ def test_protocol_messages() -> None:
     ]:
         with pytest.raises(stream.ProtocolError, match=match):
             stream.frame_from_message(message)
+
+
+def test_fusion_search_writes_a_recognition_config_that_loads(shared_world: dict) -> None:
+    from experiments import fusion_search
+
+    tmp = shared_world["tmp"]
+    networks = {group: {"checkpoint": shared_world["checkpoints"][group], "dataset": str(tmp / f"{group}.h5")}
+                for group in GROUPS}
+    config = build(fusion_search.FusionSearchConfig, {
+        "networks": networks, "split": None, "subset": None, "out_dir": str(tmp / "fusion"),
+        "body_left_right": {"weights": {"body_left": [0.7, 0.3], "body_right": [0.5, 0.5],
+                                        "body_left_right": [0.4, 0.3, 0.3]}},
+        "search": {"enabled": False}})
+    (tmp / "fusion").mkdir(exist_ok=True)
+    path = fusion_search.write_recognition_config(config, {})
+    loaded = stream.load_config(path)
+    assert loaded.combine == "body_left_right" and loaded.preprocess == PREPROCESS
+    assert loaded.body_hands is not None and loaded.body_hands.hands == "hands"
+    assert loaded.body_left_right.weights == fusion.HandRuleWeights((0.7, 0.3), (0.5, 0.5), (0.4, 0.3, 0.3))
+    with open_dataset(tmp / "body.h5") as dataset:
+        spans = [s.frame_time[-1] - s.frame_time[0] for s in dataset]
+    assert loaded.window.seconds == pytest.approx(float(np.median(spans)), abs=1e-3)
+    # It drives the recogniser (a window of the written length).
+    written = replay(recogniser(shared_world, "body_left_right").reconfigured(loaded), shared_world)
+    assert sum(d.decided for d in written) > 10
