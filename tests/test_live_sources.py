@@ -367,8 +367,13 @@ def test_video_samples_time_each_image_by_its_index_and_say_what_was_found(monke
     assert [frame.timestamp for frame in video_frames(video, max_frames=2)] == [0.0, 0.04]
 
 
-def test_without_the_video_extra_the_error_gives_the_install_line(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    monkeypatch.setitem(sys.modules, "mediapipe", None)  # import mediapipe now raises ImportError
+@pytest.mark.parametrize("absent", [("cv2",), ("mediapipe", "mediapipe.python", "mediapipe.python.solutions",
+                                              "mediapipe.python.solutions.holistic")])
+def test_without_the_video_extra_the_error_gives_the_install_line(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, absent: tuple[str, ...]
+) -> None:
+    for module in absent:
+        monkeypatch.setitem(sys.modules, module, None)  # importing it now raises ImportError
     with pytest.raises(ExtraMissing) as caught:
         next(video_frames(tmp_path / "clip.avi"))
     assert VIDEO_INSTALL in str(caught.value) and "video" in str(caught.value)
