@@ -3,8 +3,16 @@
     python -m experiments.benchmark --quick          # about a minute on 2 cores: batch 16, 3 repeats
     python -m experiments.benchmark                  # eval at batch 1/16/64, train at 16/64, 10 repeats
     python -m experiments.benchmark --batch-sizes 16 32 --cases hand ntu --out results/benchmark
+    python -m experiments.benchmark --against torch --quick   # jaxshift vs PyTorch, V15 and NTU
+    python -m experiments.benchmark --against torch           # every layout: train b16, eval b1 and b16
 
-Measured in one process, back to back (docs/performance.md):
+``--against torch`` (the ``torch`` extra) measures jaxshift and the PyTorch Shift-GCN of
+:mod:`experiments.torch_shiftgcn` (2-tap and 4-tap temporal shift) side by side in two worker
+processes, interleaved, each sample gated on the machine being otherwise idle, and reports both
+sides, the ratios and the matmul peak of that run (:mod:`experiments.side_by_side`). Without it the
+report has no ratio to PyTorch at all: a ratio is only ever measured in the same run.
+
+Otherwise measured in one process, back to back (docs/performance.md):
 
 * ``train``: the trainer's own jitted step (:func:`jaxshift.train.make_train_step`: train-mode
   forward, mean cross-entropy, gradients with the reference shift-position rule, the original's
@@ -88,8 +96,6 @@ DEFAULT_CASES: tuple[Case, ...] = (
     Case("ntu", 25, 2, 64, 60),
 )
 
-# The original PyTorch Shift-GCN on a 2-core CPU (issue 7), layout V=12, T=32, M=1.
-ORIGINAL_V12 = {"train_16": 23.6, "eval_16": 116.0, "eval_1": 39.0}
 TRAIN_FLOP_FACTOR = 3.0
 
 
@@ -226,13 +232,19 @@ def _measurement(case: Case, mode: str, batch_size: int, compile_s: float, sampl
     )
 
 
+def benchmark_network(case: Case, seed: int = 0) -> tuple[model.ModelConfig, dict, dict]:
+    """(config, params, state) of the network every measurement of ``case`` uses: jaxshift's init
+    with trained-like ypos (:func:`_trained_like`); deterministic in ``seed``."""
+    config = _config(case)
+    params, state = model.init(jax.random.PRNGKey(seed), config)
+    return config, _trained_like(params, seed), state
+
+
 def eval_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], object], Callable]:
     """``(call, lower)`` for ``case``: ``call()`` runs the jitted eval forward on a fixed batch, ``lower()``
     lowers the same function for the same arguments. The benchmark times the call;
     :mod:`experiments.profile_ops` traces it and reads the compiled HLO."""
-    config = _config(case)
-    params, state = model.init(jax.random.PRNGKey(seed), config)
-    params = _trained_like(params, seed)
+    config, params, state = benchmark_network(case, seed)
     x, _ = _inputs(case, batch_size, seed)
     forward = jax.jit(lambda params, state, x: model.apply(config, params, state, x, train=False)[0])
     return (lambda: forward(params, state, x)), (lambda: forward.lower(params, state, x))
@@ -241,9 +253,7 @@ def eval_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], 
 def train_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], object], Callable]:
     """Like :func:`eval_call` for the trainer's step, threading params/state/optimiser state through
     (they are donated)."""
-    config = _config(case)
-    params, state = model.init(jax.random.PRNGKey(seed), config)
-    params = _trained_like(params, seed)
+    config, params, state = benchmark_network(case, seed)
     sgd = optim.make_sgd(optim.OptimConfig(), params)
     opt_state = sgd.init(params)
     step = train.make_train_step(config, sgd, AugmentConfig(), True)
@@ -444,32 +454,14 @@ def environment() -> dict[str, object]:
     }
 
 
-def original_ratio(m: Measurement) -> tuple[float | None, str]:
-    """(speed-up over the original, how the original's figure was obtained) for train b16 and eval b1/b16.
-
-    The original was measured at V=12 only; for other layouts its throughput is scaled by the
-    MAC ratio (its cost is dominated by the same 1x1 convolutions), which is an estimate.
-    """
-    key = f"{m.mode}_{m.batch_size}"
-    if key not in ORIGINAL_V12:
-        return None, ""
-    hand = DEFAULT_CASES[0]
-    this = Case(m.case, m.num_joints, m.num_persons, m.frames, hand.num_classes)
-    scale = forward_macs(hand) / forward_macs(this)
-    basis = "measured (V12)" if (m.num_joints, m.num_persons, m.frames) == (12, 1, 32) else "MAC-scaled from V12"
-    return m.samples_per_s / (ORIGINAL_V12[key] * scale), basis
-
-
 def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], env: dict[str, object],
                  out: Path) -> tuple[Path, Path]:
     out.mkdir(parents=True, exist_ok=True)
     peak = max(peaks)
     rows = []
     for m in measurements:
-        ratio, basis = original_ratio(m)
         rows.append({**asdict(m), "samples_per_s": m.samples_per_s, "gflop_per_s": m.gflop_per_s,
-                     "fraction_of_matmul_peak": m.gflop_per_s / peak,
-                     "speedup_over_original": ratio, "original_basis": basis})
+                     "fraction_of_matmul_peak": m.gflop_per_s / peak})
     json_path = out / "benchmark.json"
     json_path.write_text(json.dumps({"environment": env, "matmul_peak_gflops": list(peaks), "results": rows},
                                     indent=2) + "\n")
@@ -483,24 +475,22 @@ def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], en
         "train = the trainer's jitted SGD step (forward, loss, gradient, update); eval = jitted forward; "
         "ensemble = body V15 + left V12 + right V12 live decision at batch 1, T=32 (EnsembleDecider; "
         "ensemble-plain: one jit with parameters as arguments, one device; compile s = build time). GFLOP/s counts the model's "
-        "conv/linear MACs (train 3x forward). vs original: the PyTorch figures of issue 7 (V12; other "
-        "layouts MAC-scaled, an estimate). load = 1-min load average before/after; steal = the share of the "
+        "conv/linear MACs (train 3x forward). A ratio to PyTorch is measured side by side, in the same run: "
+        "--against torch. load = 1-min load average before/after; steal = the share of the "
         "machine's CPU time the hypervisor gave to other guests during the measurement (a busy host slows "
         "every figure, which the load average does not show).",
         "",
         "| case | V | M | T | mode | batch | compile s | ms/batch median (best) | CPU ms/batch | samples/s | "
-        "GFLOP/s | of peak | vs original | peak RSS MiB | load | steal |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "GFLOP/s | of peak | peak RSS MiB | load | steal |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, row in zip(measurements, rows):
-        ratio = row["speedup_over_original"]
         lines.append(
             f"| {m.case} | {m.num_joints} | {m.num_persons} | {m.frames} | {m.mode} | {m.batch_size} | "
             f"{'' if m.mode in SERIAL_MODES else f'{m.compile_s:.1f}'} | "
             f"{m.median_ms_per_batch:.2f} ({m.best_ms_per_batch:.2f}) | {m.cpu_ms_per_batch:.1f} | "
             f"{m.samples_per_s:.1f} | "
-            f"{m.gflop_per_s:.1f} | {100 * row['fraction_of_matmul_peak']:.0f} % | "
-            f"{f'{ratio:.1f}x' if ratio is not None else ''} | {m.peak_rss_mib:.0f} | "
+            f"{m.gflop_per_s:.1f} | {100 * row['fraction_of_matmul_peak']:.0f} % | {m.peak_rss_mib:.0f} | "
             f"{m.load_before[0] if m.load_before else ''}/{m.load_after[0] if m.load_after else ''} | "
             f"{_steal_text(m)} |"
         )
@@ -540,10 +530,9 @@ def _steal_text(m: Measurement) -> str:
 
 
 def _print(m: Measurement, peak: float) -> None:
-    ratio, _ = original_ratio(m)
     print(f"{m.case:>10} V={m.num_joints:<3} M={m.num_persons} T={m.frames:<3} {m.mode:>8} b{m.batch_size:<3}: "
           f"{m.median_ms_per_batch:8.2f} ms/batch (cpu {m.cpu_ms_per_batch:.1f}) {m.samples_per_s:8.1f} samples/s {m.gflop_per_s:6.1f} GFLOP/s "
-          f"({100 * m.gflop_per_s / peak:.0f} % of the start peak){f', {ratio:.1f}x original' if ratio else ''} "
+          f"({100 * m.gflop_per_s / peak:.0f} % of the start peak) "
           f"[{'' if m.mode in SERIAL_MODES else f'compile {m.compile_s:.1f} s, '}load {m.load_before[:1]}->{m.load_after[:1]}, steal {_steal_text(m)}]",
           flush=True)
 
@@ -570,15 +559,62 @@ def main_ensemble_child(args: argparse.Namespace, repeats: int) -> int:
     return 0
 
 
+def _ensemble_mode(args: argparse.Namespace, repeats: int) -> list[Measurement]:
+    return _ensemble_in_child(repeats, args.ensemble_devices)
+
+
+# Modes measured after the single-network cases, each by its own runner (``(args, repeats) ->
+# measurements``); ``--modes`` offers every key. A new mode (e.g. a live recogniser's latency) adds
+# its runner here.
+SINGLE_NETWORK_MODES = ("train", "eval")
+OTHER_MODES: dict[str, Callable[[argparse.Namespace, int], list[Measurement]]] = {"ensemble": _ensemble_mode}
+
+
+def _torch_version() -> str | None:
+    """torch's version where it is installed, without importing it."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("torch")
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def main_against_torch(args: argparse.Namespace, parser: argparse.ArgumentParser, cases: list[Case],
+                       repeats: int) -> int:
+    """``--against torch``: the side-by-side comparison (:mod:`experiments.side_by_side`)."""
+    from experiments import side_by_side
+
+    version = _torch_version()
+    if version is None:
+        parser.error("--against torch needs PyTorch: pip install -e '.[torch]' (a CPU wheel)")
+    if args.modes is not None or args.batch_sizes is not None:
+        parser.error("--against torch measures train b16, eval b1 and eval b16 itself; --modes and --batch-sizes "
+                     "are for the single-process benchmark")
+    if not args.cases and args.quick:
+        cases = [case for case in cases if case.name in side_by_side.QUICK_CASES]
+    results, facts = side_by_side.compare(cases, side_by_side.MODES, repeats=repeats, threads=args.threads,
+                                          retries=args.busy_retries, threshold=args.idle_threshold,
+                                          min_sample_s=args.min_sample_s,
+                                          progress=lambda line: print(line, flush=True))
+    env = {**environment(), "torch": version}
+    json_path, md_path = side_by_side.write_report(results, facts, env, args.out)
+    print(f"wrote {json_path} and {md_path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.benchmark", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
-                        help="batch 16 only, 3 timed repeats (about a minute on 2 cores)")
+                        help="batch 16 only, 3 timed repeats (about a minute on 2 cores); with --against torch: "
+                             "body and ntu, 3 samples")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=None,
                         help="batch sizes for eval and train (default: eval 1 16 64, train 16 64; --quick: 16)")
-    parser.add_argument("--repeats", type=int, default=None, help="timed calls per measurement (default 10, --quick 3)")
-    parser.add_argument("--modes", nargs="+", default=["train", "eval", "ensemble"],
-                        choices=["train", "eval", "ensemble"])
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="timed calls per measurement (default 10, --quick 3); with --against torch: samples "
+                             "per variant (default 5, --quick 3)")
+    parser.add_argument("--modes", nargs="+", default=None, choices=[*SINGLE_NETWORK_MODES, *OTHER_MODES],
+                        help=f"default: {' '.join([*SINGLE_NETWORK_MODES, *OTHER_MODES])}")
     parser.add_argument("--cases", nargs="*", default=None,
                         help=f"subset of cases by name (default all: {', '.join(c.name for c in DEFAULT_CASES)})")
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
@@ -586,16 +622,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="CPU devices the ensemble's child process asks XLA for (default: one per core, at "
                              "most one per network, as jaxshift.realtime advises)")
     parser.add_argument("--ensemble-child", type=Path, default=None, help=argparse.SUPPRESS)
+    comparison = parser.add_argument_group("side by side with PyTorch (--against torch)")
+    comparison.add_argument("--against", choices=["torch"], default=None,
+                            help="measure the PyTorch Shift-GCN in the same run, interleaved, and report the ratios")
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    comparison.add_argument("--threads", type=int, default=cpus,
+                            help=f"CPUs (and threads) each worker gets, the same for both (default: all {cpus})")
+    comparison.add_argument("--busy-retries", type=int, default=3,
+                            help="times a sample taken while the machine was busy is taken again (default 3)")
+    comparison.add_argument("--idle-threshold", type=float, default=0.05,
+                            help="share of the machine's CPU time other processes and steal may use in an idle "
+                                 "sample (default 0.05)")
+    comparison.add_argument("--min-sample-s", type=float, default=0.3,
+                            help="least wall time of one sample: short calls are repeated within it (default 0.3)")
     args = parser.parse_args(argv)
-    repeats = args.repeats if args.repeats is not None else (3 if args.quick else 10)
+    default_repeats = (3 if args.quick else 5) if args.against else (3 if args.quick else 10)
+    repeats = args.repeats if args.repeats is not None else default_repeats
     if repeats < 1 or (args.batch_sizes and min(args.batch_sizes) < 1) or args.ensemble_devices < 1:
         parser.error("--repeats, --batch-sizes and --ensemble-devices must be >= 1")
-    if args.batch_sizes:
-        eval_batches = train_batches = list(args.batch_sizes)
-    elif args.quick:
-        eval_batches = train_batches = [16]
-    else:
-        eval_batches, train_batches = [1, 16, 64], [16, 64]
+    if args.busy_retries < 0 or not 0 <= args.idle_threshold < 1 or args.min_sample_s < 0:
+        parser.error("--busy-retries must be >= 0, --idle-threshold in [0, 1), --min-sample-s >= 0")
     known = {case.name: case for case in DEFAULT_CASES}
     if args.cases:
         unknown = [name for name in args.cases if name not in known]
@@ -604,6 +650,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         cases = [known[name] for name in args.cases]
     else:
         cases = list(DEFAULT_CASES)
+    if args.against == "torch":
+        return main_against_torch(args, parser, cases, repeats)
+    modes = args.modes if args.modes is not None else [*SINGLE_NETWORK_MODES, *OTHER_MODES]
+    if args.batch_sizes:
+        eval_batches = train_batches = list(args.batch_sizes)
+    elif args.quick:
+        eval_batches = train_batches = [16]
+    else:
+        eval_batches, train_batches = [1, 16, 64], [16, 64]
 
     if args.ensemble_child is not None:
         # The decider's batch-1 programs have no large buffers to keep, and a live-decision process
@@ -616,18 +671,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"matmul peak {peaks[0]:.1f} GFLOP/s (2048^3 float32), load {_load()}", flush=True)
     measurements: list[Measurement] = []
     for case in cases:
-        if "train" in args.modes:
+        if "train" in modes:
             for batch_size in train_batches:
                 measurements.append(measure_train(case, batch_size, repeats))
                 _print(measurements[-1], peaks[0])
-        if "eval" in args.modes:
+        if "eval" in modes:
             for batch_size in eval_batches:
                 measurements.append(measure_eval(case, batch_size, repeats))
                 _print(measurements[-1], peaks[0])
-    if "ensemble" in args.modes:
-        for measurement in _ensemble_in_child(repeats, args.ensemble_devices):
-            measurements.append(measurement)
-            _print(measurements[-1], peaks[0])
+    for mode, runner in OTHER_MODES.items():
+        if mode in modes:
+            for measurement in runner(args, repeats):
+                measurements.append(measurement)
+                _print(measurements[-1], peaks[0])
     peaks.append(matmul_peak_gflops())
     print(f"matmul peak {peaks[1]:.1f} GFLOP/s at the end, load {_load()}", flush=True)
     env = {**environment(), "host_memory": host_memory}

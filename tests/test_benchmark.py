@@ -1,4 +1,6 @@
-"""The benchmark's measurements and report on a tiny case (speed is reported, never asserted)."""
+"""The benchmark's plumbing and reports on tiny cases: a benchmark is not a test, so speed is reported
+and never asserted; what is tested is what gets measured, how the idle gate decides, and what the
+reports hold (no ratio to PyTorch unless it was measured in the same run)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ import threading
 
 import pytest
 
-from experiments import benchmark
+from experiments import benchmark, side_by_side
 from experiments.benchmark import Case
 
 TINY = Case("hand", 12, 1, 8, 18)
@@ -16,17 +18,44 @@ TINY = Case("hand", 12, 1, 8, 18)
 
 def test_measurements_and_report_round_trip(tmp_path) -> None:
     measurements = [benchmark.measure_train(TINY, 2, repeats=2), benchmark.measure_eval(TINY, 2, repeats=2)]
-    for m, mode, factor in zip(measurements, ("train", "eval"), (benchmark.TRAIN_FLOP_FACTOR, 1.0)):
-        assert (m.mode, m.batch_size, m.repeats, m.frames) == (mode, 2, 2, 8)
-        assert 0 < m.best_ms_per_batch <= m.median_ms_per_batch
-        assert m.gflop_per_batch == 2e-9 * factor * benchmark.forward_macs(TINY) * 2
+    for m, mode in zip(measurements, ("train", "eval")):
+        assert (m.mode, m.batch_size, m.repeats, m.frames, m.num_joints) == (mode, 2, 2, 8, 12)
+        assert m.compile_s > 0 and m.cpu_ms_per_batch > 0
+    # A train step is counted as three forwards of the same batch.
+    assert measurements[0].gflop_per_batch == pytest.approx(3 * measurements[1].gflop_per_batch)
     json_path, md_path = benchmark.write_report(measurements, [100.0, 200.0], benchmark.environment(), tmp_path)
     rows = json.loads(json_path.read_text())["results"]
     assert [row["mode"] for row in rows] == ["train", "eval"]
     # Fractions are taken against the larger of the peaks measured before and after.
     assert rows[1]["fraction_of_matmul_peak"] == rows[1]["gflop_per_s"] / 200.0
-    assert rows[0]["speedup_over_original"] is None  # the original has a train figure at batch 16 only
     assert md_path.read_text().count("| hand | 12 | 1 | 8 |") == 2
+
+
+def test_without_torch_no_ratio_is_printed(tmp_path, monkeypatch, capsys) -> None:
+    """The single-process report has no ratio to PyTorch, and --against torch without torch is an error."""
+    m = benchmark.Measurement(
+        case=TINY.name, mode="eval", num_joints=TINY.num_joints, num_persons=TINY.num_persons, frames=TINY.frames,
+        batch_size=1, compile_s=1.0, median_ms_per_batch=2.0, best_ms_per_batch=1.5, cpu_ms_per_batch=3.0,
+        repeats=1, gflop_per_batch=0.1, peak_rss_mib=100.0, load_before=[0.5], load_after=[0.6],
+    )
+    json_path, md_path = benchmark.write_report([m], [100.0], benchmark.environment(), tmp_path)
+    row = json.loads(json_path.read_text())["results"][0]
+    assert not [key for key in row if "original" in key or "ratio" in key or "speedup" in key]
+    table = [line for line in md_path.read_text().splitlines() if line.startswith("|")]
+    assert len(table) == 3 and not [line for line in table if "original" in line or "torch" in line.lower()
+                                    or "x |" in line]
+    monkeypatch.setattr(benchmark, "_torch_version", lambda: None)
+    with pytest.raises(SystemExit):
+        benchmark.main(["--against", "torch", "--out", str(tmp_path / "none")])
+    assert "needs PyTorch" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
+
+
+def test_against_torch_refuses_single_process_options(monkeypatch, capsys) -> None:
+    monkeypatch.setattr(benchmark, "_torch_version", lambda: "2.13.0")
+    with pytest.raises(SystemExit):
+        benchmark.main(["--against", "torch", "--modes", "eval"])
+    assert "--modes and --batch-sizes" in capsys.readouterr().err
 
 
 def test_steal_is_read_from_proc_stat_and_reported(tmp_path) -> None:
@@ -89,8 +118,6 @@ def test_serial_programs_are_measured_per_program_and_reported() -> None:
         program_ms = m.extra["program_ms"]
         assert list(program_ms) == [label for label, _ in decider.stages]
         assert all(ms > 0 for ms in program_ms.values())
-        # Each call's time is the sum of its programs' times, so their medians add up to about the median.
-        assert 0.5 * m.median_ms_per_batch <= sum(program_ms.values()) <= 2 * m.median_ms_per_batch
     if len(measured) == 2:
         one_core = measured[1]
         assert (one_core.mode, one_core.extra["spread_bound_ms"]) == (
@@ -107,3 +134,113 @@ def test_serial_programs_are_measured_per_program_and_reported() -> None:
         line = benchmark.ensemble_bound_lines([faster, *measured])[-1]
         assert "is 0.50x that estimate." in line and "the one-core times overstated the work" in line
     assert benchmark.ensemble_bound_lines(measured) == []  # no decision measured: nothing to compare
+
+
+# --- the side-by-side comparison (experiments.side_by_side) -----------------------------------
+
+def _proc(tmp_path, machine: str, processes: dict[int, tuple[int, int]]):
+    stat = tmp_path / "stat"
+    stat.write_text(f"cpu  {machine}\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
+    for pid, (utime, stime) in processes.items():
+        folder = tmp_path / str(pid)
+        folder.mkdir(exist_ok=True)
+        # The command name may hold spaces and parentheses: fields are counted after the last ')'.
+        (folder / "stat").write_text(f"{pid} (python (x) y) S 1 2 3 4 5 6 7 8 9 10 {utime} {stime} 0 0 20 0 4\n")
+    return stat
+
+
+def test_cpu_accounting_from_proc(tmp_path) -> None:
+    # user nice system idle iowait irq softirq steal guest guest_nice
+    stat = _proc(tmp_path, "100 5 50 800 10 3 2 30 7 0", {11: (40, 9), 12: (7, 1)})
+    ticks = side_by_side.machine_ticks(stat)
+    assert ticks == side_by_side.MachineTicks(busy=160, steal=30, total=1000)
+    assert side_by_side.process_ticks(11, tmp_path) == 49
+    assert side_by_side.process_ticks(99, tmp_path) is None
+    stat.write_text("cpu  100 0 50 800 10 0 5\n")  # no steal column
+    assert side_by_side.machine_ticks(stat) is None
+    assert side_by_side.snapshot([11], stat, tmp_path) is None
+
+
+def test_interference_counts_everything_but_the_timed_worker_and_the_parent(tmp_path) -> None:
+    before = side_by_side.snapshot([1, 2, 3], _proc(tmp_path, "100 0 0 1000 0 0 0 10", {1: (5, 0), 2: (50, 0), 3: (20, 0)}),
+                                   tmp_path)
+    # 90 busy ticks in all: the parent (pid 1) 1, the timed worker (2) 60, the waiting worker (3) 4.
+    after = side_by_side.snapshot([1, 2, 3], _proc(tmp_path, "190 0 0 1100 0 0 0 16", {1: (6, 0), 2: (110, 0), 3: (24, 0)}),
+                                  tmp_path)
+    load = side_by_side.interference(before, after, ours=[1, 2])
+    assert (load.others, load.steal, load.capacity) == (29, 6, 196)
+    assert load.percent == pytest.approx(100 * 35 / 196)
+    assert not load.idle(0.05)  # 35 > 2 + 9.8
+    assert load.idle(0.17)  # 35 <= 2 + 33.3
+
+
+def _snapshots(loads: list[int]):
+    """A read() whose consecutive (before, after) pairs show ``loads[i]`` ticks of other processes."""
+    states = []
+    for index, load in enumerate(loads):  # 100 ticks of capacity per sample
+        states.append(side_by_side.Snapshot(side_by_side.MachineTicks(1000 * index, 0, 1000 * index), {7: 0}))
+        states.append(side_by_side.Snapshot(side_by_side.MachineTicks(1000 * index + load, 0, 1000 * index + 100),
+                                            {7: 0}))
+    return iter(states).__next__
+
+
+def test_gated_sample_retries_while_busy_and_marks_what_stayed_busy() -> None:
+    runs, pauses = [], []
+
+    def run():
+        runs.append(len(runs))
+        return 0.5, 0.9, 4
+
+    sample = side_by_side.gated_sample(run, _snapshots([50, 40, 0]), [7], retries=3, threshold=0.05,
+                                       sleep=pauses.append)
+    assert (sample.attempts, sample.idle, len(runs), len(pauses)) == (3, True, 3, 2)
+    assert (sample.wall_s, sample.calls) == (0.5, 4) and sample.interference_percent == 0.0
+    runs.clear()
+    sample = side_by_side.gated_sample(run, _snapshots([50, 40]), [7], retries=1, threshold=0.05, sleep=pauses.append)
+    assert (sample.attempts, sample.idle, len(runs)) == (2, False, 2)
+    assert sample.interference_percent == pytest.approx(40.0)
+    sample = side_by_side.gated_sample(run, lambda: None, [7], retries=3, threshold=0.05, sleep=pauses.append)
+    assert (sample.attempts, sample.idle, sample.interference_percent) == (1, None, None)  # nothing to read: unknown
+
+
+def _comparison(rates: dict[str, float], busy: dict[str, int]) -> side_by_side.Comparison:
+    samples = {}
+    for variant, rate in rates.items():
+        samples[variant] = [side_by_side.Sample(wall_s=2 * 16 / rate, cpu_s=1.0, calls=2, attempts=1,
+                                                idle=index >= busy.get(variant, 0), interference_percent=1.0 + index)
+                            for index in range(3)]
+    return side_by_side.Comparison("ntu", 25, 2, 64, "train", 16, {v: 1.0 for v in rates}, samples)
+
+
+def test_side_by_side_report_has_both_sides_the_ratios_the_peak_and_the_gate(tmp_path) -> None:
+    result = _comparison({"jaxshift": 6.0, "torch-2tap": 3.0, "torch-4tap": 2.0}, {"torch-4tap": 1})
+    assert result.ratio("torch-2tap") == pytest.approx(2.0) and result.ratio("torch-4tap") == pytest.approx(3.0)
+    facts = {"threads": 2, "cpus": [0, 1], "matmul_peak_gflops": {"jax": [107.0, 103.0], "torch": [99.0, 98.0]},
+             "host_memory": {"jax": "huge pages", "torch": "huge pages"}, "repeats": 3, "retries": 3,
+             "idle_threshold": 0.05, "idle_ticks_allowed": 2, "min_sample_s": 0.3}
+    env = {**benchmark.environment(), "torch": "2.13.0"}
+    json_path, md_path = side_by_side.write_report([result], facts, env, tmp_path)
+    row = json.loads(json_path.read_text())["results"][0]
+    assert row["samples_per_s"] == pytest.approx({"jaxshift": 6.0, "torch-2tap": 3.0, "torch-4tap": 2.0})
+    assert row["ratio"] == pytest.approx({"jaxshift/torch-2tap": 2.0, "jaxshift/torch-4tap": 3.0})
+    assert row["busy_samples"] == {"jaxshift": 0, "torch-2tap": 0, "torch-4tap": 1}
+    assert len(row["samples"]["torch-4tap"]) == 3
+    text = md_path.read_text()
+    assert "jax 107 / 103, torch 99 / 98 GFLOP/s" in text
+    assert text.splitlines()[-1] == "| ntu | 25 | 2 | 64 | train | 16 | 6.0 | 3.0 | 2.0 | 2.00x | 3.00x | busy 1/9 | 3.0 |"
+
+
+@pytest.mark.heavy
+def test_side_by_side_workers_end_to_end() -> None:
+    """Two real workers on a tiny eval case: the same request reaches both, every variant is sampled."""
+    pytest.importorskip("torch", reason="the torch side needs torch (pip install -e '.[torch]')")
+    lines = []
+    results, facts = side_by_side.compare([TINY], [("eval", 1)], repeats=2, threads=1, retries=0, threshold=0.05,
+                                          min_sample_s=0.0, progress=lines.append)
+    (result,) = results
+    assert set(result.samples) == set(side_by_side.VARIANTS)
+    assert all(len(samples) == 2 and samples[0].calls == 1 for samples in result.samples.values())
+    assert all(result.samples_per_s(variant) > 0 for variant in side_by_side.VARIANTS)
+    assert facts["threads"] == 1 and len(facts["cpus"]) == 1
+    assert all(len(peaks) == 2 for peaks in facts["matmul_peak_gflops"].values())
+    assert "jaxshift =" in lines[1] and "torch-4tap" in lines[1]

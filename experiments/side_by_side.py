@@ -1,0 +1,500 @@
+"""jaxshift and the PyTorch Shift-GCN measured side by side: ``python -m experiments.benchmark --against torch``.
+
+Two worker processes, one per side (this module run as ``--worker jax`` / ``--worker torch``), each
+pinned to the same ``threads`` CPUs (XLA sizes its thread pool by them; torch gets
+``set_num_threads(threads)`` too) and each configuring host memory as the benchmark does. They
+answer one JSON request per line. The parent drives them in turn, so only one side computes at a
+time:
+
+* for each layout and mode, the jax worker writes the benchmark's network (jaxshift's init, ypos
+  spread over +-9 frames) as an original state_dict and the inputs to a temporary folder, and the
+  torch worker loads the same file (:func:`experiments.torch_shiftgcn.from_state_dict`, strict) into
+  a 2-tap and a 4-tap network;
+* every variant is compiled/warmed, then timed in rounds, jaxshift, torch 2-tap, torch 4-tap,
+  jaxshift, ...; one sample is as many calls as fill ``min_sample_s`` (at least one);
+* each sample is gated on the machine being otherwise idle: from ``/proc/stat`` and
+  ``/proc/<pid>/stat``, the CPU time that processes other than the timed worker and this parent
+  used during it (the waiting worker included: it should sleep) plus the hypervisor's steal must stay
+  within ``IDLE_TICKS_ALLOWED`` clock ticks plus ``idle_threshold`` of the machine's CPU time. A busy
+  sample is taken again up to ``retries`` times after a pause; if it stays busy the last one is kept
+  and marked busy. Off Linux nothing can be read and samples are marked ``unknown``.
+
+Train is the trainer's jitted step against :func:`experiments.torch_shiftgcn.train_step` (the
+original's recipe: nesterov SGD with per-name weight decay, the reference position rule), both at
+lr 0.01; eval is the jitted forward against ``eval()`` under ``torch.inference_mode()``. The
+matmul peak (2048^3 float32) is measured by both workers before and after the cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+VARIANTS: tuple[str, ...] = ("jaxshift", "torch-2tap", "torch-4tap")
+TORCH_VARIANTS = {"torch-2tap": "2tap", "torch-4tap": "4tap"}
+# (mode, batch) of the comparison.
+MODES: tuple[tuple[str, int], ...] = (("train", 16), ("eval", 1), ("eval", 16))
+QUICK_CASES = ("body", "ntu")
+# Clock ticks of interference always allowed: /proc/stat and the per-process counters are sampled
+# separately, so their difference carries a tick or two of error per CPU.
+IDLE_TICKS_ALLOWED = 2
+TRAIN_LR = 0.01
+
+
+# ---------------------------------------------------------------------------------------------
+# CPU accounting from /proc
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MachineTicks:
+    """Clock ticks of all CPUs since boot (``/proc/stat``'s ``cpu`` line): busy (user, nice, system,
+    irq, softirq; guest time is inside user), steal, and the total with idle and iowait."""
+
+    busy: int
+    steal: int
+    total: int
+
+
+def machine_ticks(stat: Path = Path("/proc/stat")) -> MachineTicks | None:
+    """The machine's tick counters, or None where ``stat`` is missing or has no steal column."""
+    try:
+        fields = stat.read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (int(value) for value in fields[1:9])
+    return MachineTicks(busy=user + nice + system + irq + softirq, steal=steal,
+                        total=user + nice + system + idle + iowait + irq + softirq + steal)
+
+
+def process_ticks(pid: int, proc: Path = Path("/proc")) -> int | None:
+    """User + system clock ticks of process ``pid`` (all its threads), or None if it cannot be read."""
+    try:
+        text = (proc / str(pid) / "stat").read_text()
+    except OSError:
+        return None
+    # The command name (field 2) is in parentheses and may hold spaces: count fields after it.
+    fields = text[text.rindex(")") + 2:].split()
+    return int(fields[11]) + int(fields[12])  # utime, stime: fields 14 and 15 of the full line
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    machine: MachineTicks
+    processes: dict[int, int]  # pid -> ticks, for this parent and the workers
+
+
+def snapshot(pids: Sequence[int], stat: Path = Path("/proc/stat"), proc: Path = Path("/proc")) -> Snapshot | None:
+    machine = machine_ticks(stat)
+    ticks = {pid: process_ticks(pid, proc) for pid in pids}
+    if machine is None or any(value is None for value in ticks.values()):
+        return None
+    return Snapshot(machine, ticks)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Interference:
+    """What else the machine did during one sample, in clock ticks: ``others`` is the busy time of
+    every process but the timed worker and this parent (the waiting worker included), ``steal`` the
+    hypervisor's, ``capacity`` all CPUs' ticks."""
+
+    others: int
+    steal: int
+    capacity: int
+
+    def idle(self, threshold: float) -> bool:
+        return self.others + self.steal <= IDLE_TICKS_ALLOWED + threshold * self.capacity
+
+    @property
+    def percent(self) -> float:
+        return 100.0 * (self.others + self.steal) / self.capacity if self.capacity > 0 else 0.0
+
+
+def interference(before: Snapshot, after: Snapshot, ours: Sequence[int]) -> Interference:
+    """The :class:`Interference` between two snapshots, ``ours`` being the pids not counted (timed worker, parent)."""
+    own = sum(after.processes[pid] - before.processes[pid] for pid in ours)
+    busy = after.machine.busy - before.machine.busy
+    return Interference(others=max(0, busy - own), steal=after.machine.steal - before.machine.steal,
+                        capacity=after.machine.total - before.machine.total)
+
+
+@dataclass
+class Sample:
+    """One gated sample: ``calls`` calls in ``wall_s`` (worker's own clock), its CPU time, and the gate."""
+
+    wall_s: float
+    cpu_s: float
+    calls: int
+    attempts: int
+    idle: bool | None  # None: not measurable here
+    interference_percent: float | None
+
+
+def gated_sample(run: Callable[[], tuple[float, float, int]], read: Callable[[], Snapshot | None],
+                 ours: Sequence[int], *, retries: int, threshold: float, pause_s: float = 0.5,
+                 sleep: Callable[[float], None] = time.sleep) -> Sample:
+    """Run ``run()`` -> (wall s, cpu s, calls) until a sample is idle or ``retries`` retries are spent;
+    the last sample is returned with its gate (``idle`` False when it stayed busy)."""
+    for attempt in range(retries + 1):
+        before = read()
+        wall, cpu, calls = run()
+        after = read()
+        if before is None or after is None:
+            return Sample(wall, cpu, calls, attempt + 1, None, None)
+        load = interference(before, after, ours)
+        idle = load.idle(threshold)
+        if idle or attempt == retries:
+            return Sample(wall, cpu, calls, attempt + 1, idle, load.percent)
+        sleep(pause_s)
+    raise AssertionError("unreachable")
+
+
+# ---------------------------------------------------------------------------------------------
+# Workers
+# ---------------------------------------------------------------------------------------------
+
+class JaxSide:
+    """The jax worker's calls: the benchmark's own :func:`experiments.benchmark.train_call` / ``eval_call``."""
+
+    def __init__(self, threads: int) -> None:
+        self.calls: dict[str, Callable[[], object]] = {}
+
+    def peak(self) -> float:
+        from experiments.benchmark import matmul_peak_gflops
+
+        return matmul_peak_gflops()
+
+    def prepare(self, case, mode: str, batch: int, seed: int, folder: Path) -> None:
+        from experiments import benchmark
+        from jaxshift import model
+
+        config, params, state = benchmark.benchmark_network(case, seed)
+        np.savez(folder / "state_dict.npz", **model.to_original_state_dict(config, params, state))
+        x, labels = benchmark._inputs(case, batch, seed)
+        np.savez(folder / "inputs.npz", x=np.asarray(x), labels=np.asarray(labels))
+        make = benchmark.train_call if mode == "train" else benchmark.eval_call
+        self.calls = {"jaxshift": make(case, batch, seed)[0]}
+
+    def run(self, variant: str) -> None:
+        import jax
+
+        jax.block_until_ready(self.calls[variant]())
+
+
+class TorchSide:
+    """The torch worker's calls: :mod:`experiments.torch_shiftgcn` with the 2-tap and the 4-tap shift."""
+
+    def __init__(self, threads: int) -> None:
+        import torch
+
+        torch.set_num_threads(threads)
+        self.calls: dict[str, Callable[[], object]] = {}
+
+    def peak(self, size: int = 2048, repeats: int = 5) -> float:
+        import torch
+
+        generator = torch.Generator().manual_seed(0)
+        a, b = (torch.randn(size, size, generator=generator) for _ in range(2))
+        torch.mm(a, b)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            torch.mm(a, b)
+            times.append(time.perf_counter() - start)
+        return 2e-9 * size**3 / statistics.median(times)
+
+    def prepare(self, case, mode: str, batch: int, seed: int, folder: Path) -> None:
+        import torch
+
+        from experiments import torch_shiftgcn as ts
+
+        sd = dict(np.load(folder / "state_dict.npz"))
+        inputs = np.load(folder / "inputs.npz")
+        x = ts.to_original_input(inputs["x"])
+        labels = torch.from_numpy(inputs["labels"].astype(np.int64))
+        self.calls = {}
+        for variant, kind in TORCH_VARIANTS.items():
+            net = ts.from_state_dict(sd, temporal_shift=kind)
+            if mode == "train":
+                sgd = ts.make_sgd(net, lr=TRAIN_LR)
+                self.calls[variant] = lambda net=net, sgd=sgd: ts.train_step(net, sgd, x, labels)
+            else:
+                net.eval()
+
+                def forward(net=net):
+                    with torch.inference_mode():
+                        return net(x)
+
+                self.calls[variant] = forward
+
+    def run(self, variant: str) -> None:
+        self.calls[variant]()
+
+
+def worker_main(side: str, threads: int) -> int:
+    """Serve requests from stdin, one JSON object per line, answering on the original stdout; anything
+    the libraries print goes to stderr."""
+    from experiments.benchmark import Case
+    from jaxshift.host_memory import configure_host_memory
+
+    replies = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(2, 1)
+    host_memory = configure_host_memory()  # before JAX (or torch) allocates, as the benchmark runs
+    backend = JaxSide(threads) if side == "jax" else TorchSide(threads)
+    for line in sys.stdin:
+        request = json.loads(line)
+        op = request["op"]
+        try:
+            if op == "hello":
+                reply: dict = {"host_memory": host_memory, "pid": os.getpid(),
+                               "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None}
+            elif op == "peak":
+                reply = {"gflops": backend.peak()}
+            elif op == "prepare":
+                backend.prepare(Case(**request["case"]), request["mode"], request["batch"], request["seed"],
+                                Path(request["folder"]))
+                reply = {"variants": list(backend.calls)}
+            elif op == "run":
+                cpu_start, start = time.process_time(), time.perf_counter()
+                for _ in range(request["calls"]):
+                    backend.run(request["variant"])
+                reply = {"wall_s": time.perf_counter() - start, "cpu_s": time.process_time() - cpu_start}
+            elif op == "release":
+                backend.calls = {}
+                reply = {}
+            elif op == "exit":
+                return 0
+            else:
+                raise ValueError(f"unknown request {op!r}")
+        except Exception as error:  # reported to the parent, which stops the run with it
+            reply = {"error": f"{type(error).__name__}: {error}"}
+        replies.write(json.dumps(reply) + "\n")
+    return 0
+
+
+class Worker:
+    """A worker process and its request/reply pipe."""
+
+    def __init__(self, side: str, threads: int, cpus: set[int]) -> None:
+        self.side = side
+        command = [sys.executable, "-m", "experiments.side_by_side", "--worker", side, "--threads", str(threads)]
+        pin = (lambda: os.sched_setaffinity(0, cpus)) if hasattr(os, "sched_setaffinity") else None
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                        preexec_fn=pin)
+        self.info = self.request(op="hello")
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid  # the exec'd interpreter keeps the pid (a huge-page restart is an exec)
+
+    def request(self, **message: object) -> dict:
+        assert self.process.stdin is not None and self.process.stdout is not None
+        self.process.stdin.write(json.dumps(message) + "\n")
+        self.process.stdin.flush()
+        line = self.process.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the {self.side} worker exited (status {self.process.wait()}) during {message['op']}")
+        reply = json.loads(line)
+        if "error" in reply:
+            raise RuntimeError(f"the {self.side} worker failed on {message['op']}: {reply['error']}")
+        return reply
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            try:
+                self.request(op="exit")
+            except (RuntimeError, BrokenPipeError, json.JSONDecodeError):
+                pass
+            self.process.wait(timeout=30)
+
+
+@dataclass
+class Comparison:
+    """One layout and mode: every variant's gated samples and first-call time."""
+
+    case: str
+    num_joints: int
+    num_persons: int
+    frames: int
+    mode: str
+    batch_size: int
+    compile_s: dict[str, float]
+    samples: dict[str, list[Sample]] = field(default_factory=dict)
+
+    def samples_per_s(self, variant: str) -> float:
+        """Median over the samples of batch * calls / wall time."""
+        return statistics.median(self.batch_size * s.calls / s.wall_s for s in self.samples[variant])
+
+    def ratio(self, variant: str) -> float:
+        return self.samples_per_s("jaxshift") / self.samples_per_s(variant)
+
+    def busy(self, variant: str) -> int:
+        return sum(1 for s in self.samples[variant] if s.idle is False)
+
+
+def _sample_calls(seconds_per_call: float, min_sample_s: float) -> int:
+    return max(1, math.ceil(min_sample_s / max(seconds_per_call, 1e-6)))
+
+
+def compare(cases: Sequence, modes: Sequence[tuple[str, int]], *, repeats: int, threads: int, retries: int,
+            threshold: float, min_sample_s: float, seed: int = 0,
+            progress: Callable[[str], None] = print) -> tuple[list[Comparison], dict]:
+    """Measure every (case, mode) on both workers, interleaved and gated; returns the comparisons and
+    the run's facts (matmul peaks, workers' host memory, threads)."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
+    if not 1 <= threads <= len(allowed):
+        raise ValueError(f"--threads must be between 1 and the {len(allowed)} CPUs this process may use, got {threads}")
+    cpus = set(allowed[:threads])
+    workers = {}
+    try:
+        for side in ("jax", "torch"):
+            workers[side] = Worker(side, threads, cpus)
+        owner = {"jaxshift": workers["jax"], **{variant: workers["torch"] for variant in TORCH_VARIANTS}}
+        peaks = {side: [workers[side].request(op="peak")["gflops"]] for side in workers}
+        progress(f"matmul peak (2048^3 float32, {threads} threads): jax {peaks['jax'][0]:.1f}, "
+                 f"torch {peaks['torch'][0]:.1f} GFLOP/s")
+        pids = [os.getpid(), *(worker.pid for worker in workers.values())]
+        results = []
+        with tempfile.TemporaryDirectory() as folder:
+            for case in cases:
+                for mode, batch in modes:
+                    results.append(_compare_one(case, mode, batch, owner, workers, pids, folder, repeats=repeats,
+                                                retries=retries, threshold=threshold, min_sample_s=min_sample_s,
+                                                seed=seed))
+                    progress(comparison_line(results[-1]))
+        for side in workers:
+            peaks[side].append(workers[side].request(op="peak")["gflops"])
+        progress(f"matmul peak at the end: jax {peaks['jax'][1]:.1f}, torch {peaks['torch'][1]:.1f} GFLOP/s")
+        facts = {"threads": threads, "cpus": sorted(cpus), "matmul_peak_gflops": peaks,
+                 "host_memory": {side: worker.info["host_memory"] for side, worker in workers.items()},
+                 "repeats": repeats, "retries": retries, "idle_threshold": threshold,
+                 "idle_ticks_allowed": IDLE_TICKS_ALLOWED, "min_sample_s": min_sample_s,
+                 "clock_ticks_per_s": os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else None}
+        return results, facts
+    finally:
+        for worker in workers.values():
+            worker.close()
+
+
+def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: list[int], folder: str, *,
+                 repeats: int, retries: int, threshold: float, min_sample_s: float, seed: int) -> Comparison:
+    request = {"op": "prepare", "case": asdict(case), "mode": mode, "batch": batch, "seed": seed, "folder": folder}
+    workers["jax"].request(**request)  # writes the weights and inputs the torch worker reads
+    workers["torch"].request(**request)
+    compile_s, calls = {}, {}
+    for variant in VARIANTS:
+        first = owner[variant].request(op="run", variant=variant, calls=1)["wall_s"]
+        settled = owner[variant].request(op="run", variant=variant, calls=1)["wall_s"]
+        compile_s[variant], calls[variant] = first, _sample_calls(settled, min_sample_s)
+    result = Comparison(case.name, case.num_joints, case.num_persons, case.frames, mode, batch, compile_s,
+                        {variant: [] for variant in VARIANTS})
+    read = lambda: snapshot(pids)  # noqa: E731
+    for _ in range(repeats):
+        for variant in VARIANTS:
+            worker = owner[variant]
+
+            def run(worker=worker, variant=variant) -> tuple[float, float, int]:
+                reply = worker.request(op="run", variant=variant, calls=calls[variant])
+                return reply["wall_s"], reply["cpu_s"], calls[variant]
+
+            result.samples[variant].append(gated_sample(run, read, [os.getpid(), worker.pid], retries=retries,
+                                                        threshold=threshold))
+    for worker in workers.values():
+        worker.request(op="release")
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------------------------
+
+def _gate_text(result: Comparison) -> str:
+    samples = [s for variant in VARIANTS for s in result.samples[variant]]
+    if any(s.idle is None for s in samples):
+        return "unknown"
+    busy = sum(1 for s in samples if s.idle is False)
+    return f"busy {busy}/{len(samples)}" if busy else "idle"
+
+
+def comparison_line(result: Comparison) -> str:
+    rates = ", ".join(f"{variant} {result.samples_per_s(variant):.1f}/s" for variant in VARIANTS)
+    ratios = ", ".join(f"{result.ratio(variant):.2f}x {variant}" for variant in TORCH_VARIANTS)
+    return (f"{result.case:>10} V={result.num_joints:<3} M={result.num_persons} T={result.frames:<3} "
+            f"{result.mode:>5} b{result.batch_size:<3}: {rates}; jaxshift = {ratios} [{_gate_text(result)}]")
+
+
+def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Path) -> tuple[Path, Path]:
+    """``side_by_side.json`` (every sample) and ``side_by_side.md`` (the table) in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for r in results:
+        rows.append({
+            "case": r.case, "num_joints": r.num_joints, "num_persons": r.num_persons, "frames": r.frames,
+            "mode": r.mode, "batch_size": r.batch_size, "compile_s": r.compile_s,
+            "samples_per_s": {variant: r.samples_per_s(variant) for variant in VARIANTS},
+            "ratio": {f"jaxshift/{variant}": r.ratio(variant) for variant in TORCH_VARIANTS},
+            "busy_samples": {variant: r.busy(variant) for variant in VARIANTS},
+            "samples": {variant: [asdict(s) for s in r.samples[variant]] for variant in VARIANTS},
+        })
+    json_path = out / "side_by_side.json"
+    json_path.write_text(json.dumps({"environment": env, **facts, "results": rows}, indent=2) + "\n")
+    peaks = facts["matmul_peak_gflops"]
+    lines = [
+        "# jaxshift against PyTorch, side by side",
+        "",
+        f"commit `{env['git_commit']}`{' (dirty)' if env['git_dirty'] else ''}, jax {env['jax']}, torch "
+        f"{env.get('torch', '?')}, {facts['threads']} threads each (CPUs {facts['cpus']}), {env['time_utc']}. "
+        f"Matmul peak (2048^3 f32, before/after): jax {' / '.join(f'{p:.0f}' for p in peaks['jax'])}, torch "
+        f"{' / '.join(f'{p:.0f}' for p in peaks['torch'])} GFLOP/s. Host memory: jax {facts['host_memory']['jax']}, "
+        f"torch {facts['host_memory']['torch']}.",
+        "",
+        "The same weights and inputs on both sides; calls interleaved (jaxshift, torch 2-tap, torch 4-tap, ...), "
+        f"{facts['repeats']} samples each, a sample at least {facts['min_sample_s']} s of calls. samples/s: the median "
+        "over the samples. A sample is busy when other processes (the waiting worker included) and steal used more "
+        f"than {facts['idle_ticks_allowed']} ticks + {100 * facts['idle_threshold']:.0f} % of the machine's CPU time "
+        f"during it; busy samples were retried up to {facts['retries']} times. gate: busy k/n counts the samples kept "
+        "busy; max other %: the most any kept sample saw.",
+        "",
+        "| case | V | M | T | mode | batch | jaxshift /s | torch 2-tap /s | torch 4-tap /s | jaxshift / 2-tap | "
+        "jaxshift / 4-tap | gate | max other % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        percents = [s.interference_percent for v in VARIANTS for s in r.samples[v] if s.interference_percent is not None]
+        lines.append(
+            f"| {r.case} | {r.num_joints} | {r.num_persons} | {r.frames} | {r.mode} | {r.batch_size} | "
+            + " | ".join(f"{r.samples_per_s(v):.1f}" for v in VARIANTS) + " | "
+            + " | ".join(f"{r.ratio(v):.2f}x" for v in TORCH_VARIANTS)
+            + f" | {_gate_text(r)} | {f'{max(percents):.1f}' if percents else 'n/a'} |"
+        )
+    md_path = out / "side_by_side.md"
+    md_path.write_text("\n".join(lines) + "\n")
+    return json_path, md_path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.side_by_side", description=argparse.SUPPRESS)
+    parser.add_argument("--worker", choices=["jax", "torch"], required=True)
+    parser.add_argument("--threads", type=int, required=True)
+    args = parser.parse_args(argv)
+    return worker_main(args.worker, args.threads)
+
+
+if __name__ == "__main__":
+    from jaxshift.host_memory import restart_with_huge_pages
+
+    restart_with_huge_pages()
+    sys.exit(main())
