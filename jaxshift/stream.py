@@ -425,6 +425,10 @@ class Recogniser:
         x[0, 0] = sample.joints[:, 0]  # (T, V, 3); further persons stay zero, as absent ones in training
         return x
 
+    def model_inputs(self, window: Any) -> dict[str, np.ndarray | str]:
+        """:meth:`model_input` of every network used, by name."""
+        return {name: self.model_input(name, window) for name in self.networks}
+
     def decide(self, inputs: Mapping[str, np.ndarray | str]) -> tuple[np.ndarray | None, dict[str, np.ndarray], str, str]:
         """(fused, scores, case, reason) from each used network's input or invalidity reason
         (:meth:`model_input`); ``fused`` is None when the window cannot be decided."""
@@ -524,7 +528,7 @@ class Stream:
         recogniser = self.recogniser
         config = recogniser.config
         window = self.window()
-        inputs = {name: recogniser.model_input(name, window) for name in recogniser.networks}
+        inputs = recogniser.model_inputs(window)
         fused, scores, case, reason = recogniser.decide(inputs)
         if fused is not None and config.smoothing > 0:
             if self._smoothed is not None:
@@ -636,8 +640,10 @@ def measure_latency(recogniser: Recogniser, frames: Sequence[Frame], repeats: in
     ``frames`` are replayed through a new stream, once untimed to fill the window, then ``repeats``
     timed pushes cycling through them, restamped to keep the timestamps increasing.
 
-    Returns milliseconds (median, p99, mean, min, max), the count, and how many timed decisions were
-    unknown (a replay that only measures the unknown path would time much less work).
+    Returns milliseconds (median, p99, mean, min, max), the count, how many timed decisions were
+    unknown (a replay that only measures the unknown path would time much less work), and
+    ``preprocess_median_ms``: the window and every group's preprocessing alone, timed as often on
+    the last window.
     """
     if not frames:
         raise ValueError("measure_latency: no frames given")
@@ -657,6 +663,11 @@ def measure_latency(recogniser: Recogniser, frames: Sequence[Frame], repeats: in
         decision = stream.push(frame)
         seconds.append(time.perf_counter() - start)
         unknown += not decision.decided
+    preprocessing = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        recogniser.model_inputs(stream.window())
+        preprocessing.append(time.perf_counter() - start)
     ms = np.asarray(seconds) * 1000.0
     return {
         "median_ms": float(np.median(ms)),
@@ -666,6 +677,7 @@ def measure_latency(recogniser: Recogniser, frames: Sequence[Frame], repeats: in
         "max_ms": float(ms.max()),
         "count": int(len(ms)),
         "unknown": int(unknown),
+        "preprocess_median_ms": float(np.median(preprocessing)) * 1000.0,
     }
 
 

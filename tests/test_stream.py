@@ -262,6 +262,7 @@ def test_measure_latency_reports_the_decided_path(shared_world: dict) -> None:
     result = stream.measure_latency(recogniser(shared_world, "body_left_right"), frames, repeats=5)
     assert result["count"] == 5 and result["unknown"] == 0
     assert 0 < result["min_ms"] <= result["median_ms"] <= result["p99_ms"] <= result["max_ms"]
+    assert 0 < result["preprocess_median_ms"]
 
 
 def test_protocol_messages() -> None:
