@@ -262,8 +262,10 @@ def model_config(ckpt: Checkpoint) -> ModelConfig:
 def read_original_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     """An original-format state_dict (original key names -> arrays) from ``.npz`` or ``.pt``.
 
-    ``.npz`` needs nothing extra. ``.pt`` needs torch (``pip install 'jaxshift[torch]'``); it is
-    loaded with ``weights_only=True`` on the CPU. Feed the result to ``model.from_original_state_dict``.
+    ``.npz`` needs nothing extra. ``.pt`` is loaded by torch where it is installed (``weights_only=True``,
+    on the CPU); without torch a zip-format ``.pt`` (torch >= 1.6) is read by
+    :func:`jaxshift.torch_pickle.read_state_dict`, and a legacy one needs torch
+    (``pip install 'jaxshift[torch]'``). Feed the result to ``model.from_original_state_dict``.
     """
     path = Path(path)
     if not path.is_file():
@@ -275,10 +277,9 @@ def read_original_state_dict(path: str | Path) -> dict[str, np.ndarray]:
         try:
             import torch
         except ImportError:
-            raise CheckpointError(
-                f"{path}: reading a PyTorch .pt file needs torch (pip install 'jaxshift[torch]'); "
-                "or convert it once elsewhere with numpy.savez(out, **{k: v.numpy() for k, v in sd.items()})"
-            ) from None
+            from jaxshift.torch_pickle import read_state_dict
+
+            return read_state_dict(path)
         try:
             loaded = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as error:  # torch raises many types for a bad file
