@@ -85,6 +85,7 @@ class Shift(nn.Module):
         self.ypos.register_hook(reference_ypos_gradient)
         self.xpos.register_hook(torch.zeros_like)
         self._checked_xpos: tuple[int, int] | None = None
+        self._two_tap_cache: tuple | None = None
 
     def extra_repr(self) -> str:
         return f"channels={self.ypos.shape[0]}, stride={self.stride}, {self.kind}"
@@ -103,19 +104,31 @@ class Shift(nn.Module):
                              f"module has |xpos| up to {largest:.3g}: use temporal_shift='4tap'")
         self._checked_xpos = version
 
-    def _two_tap(self, x: torch.Tensor) -> torch.Tensor:
-        self._check_two_tap_xpos()
-        B, C, T, V = x.shape
-        length = T // self.stride
+    def _two_tap_operands(self, frames: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(low rows, high rows, low weights, high weights) for ``frames`` input frames."""
+        C, length = self.ypos.shape[0], frames // self.stride
         y1, dy = _frame_positions(self.ypos, self.stride)
-        low, low_valid = _tap_rows(y1, T, length, self.stride)
-        high, high_valid = _tap_rows(y1 + 1, T, length, self.stride)
-        rows = x.reshape(B, C * T, V)
+        low, low_valid = _tap_rows(y1, frames, length, self.stride)
+        high, high_valid = _tap_rows(y1 + 1, frames, length, self.stride)
         # Out-of-range taps read a clamped row with weight 0: the zero padding without a padded copy.
         w_low = ((1 - dy)[:, None] * low_valid).reshape(1, C, length, 1)
         w_high = (dy[:, None] * high_valid).reshape(1, C, length, 1)
-        q_low = rows.index_select(1, low).view(B, C, length, V)
-        q_high = rows.index_select(1, high).view(B, C, length, V)
+        return low, high, w_low, w_high
+
+    def _two_tap(self, x: torch.Tensor) -> torch.Tensor:
+        self._check_two_tap_xpos()
+        B, C, T, V = x.shape
+        if torch.is_grad_enabled():
+            low, high, w_low, w_high = self._two_tap_operands(T)
+        else:
+            # Without autograd the operands depend only on ypos: kept until it changes in place.
+            key = (id(self.ypos), self.ypos._version, T, x.dtype, torch.is_inference_mode_enabled())
+            if self._two_tap_cache is None or self._two_tap_cache[0] != key:
+                self._two_tap_cache = (key, self._two_tap_operands(T))
+            low, high, w_low, w_high = self._two_tap_cache[1]
+        rows = x.reshape(B, C * T, V)
+        q_low = rows.index_select(1, low).view(B, C, -1, V)
+        q_high = rows.index_select(1, high).view(B, C, -1, V)
         return q_low * w_low + q_high * w_high
 
     def _four_tap(self, x: torch.Tensor) -> torch.Tensor:

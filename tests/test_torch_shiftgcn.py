@@ -227,6 +227,18 @@ def test_two_tap_differs_by_about_xpos_elsewhere_and_refuses_large_xpos() -> Non
         shift(x)
 
 
+def test_two_tap_operands_kept_without_autograd_follow_ypos() -> None:
+    rng = np.random.default_rng(5)
+    x = torch.from_numpy(rng.normal(size=(2, len(YPOS), 8, 3)).astype(np.float32))
+    zeros = np.zeros(len(YPOS), np.float32)
+    two, four = _shift("2tap", zeros, YPOS, 2), _shift("4tap", zeros, YPOS, 2)
+    with torch.inference_mode():
+        assert torch.equal(two(x), four(x))
+        for shift in (two, four):
+            shift.ypos.add_(0.25)
+        assert torch.equal(two(x), four(x))
+
+
 # jaxshift against torch on the same weights (jaxshift's init, ypos spread to +-9, xpos 0 so that both
 # torch shifts compute the same function) and inputs.
 SMALL = model.ModelConfig(num_classes=5, num_joints=7, num_persons=2, in_channels=2)
