@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import inspect
 import json
 import signal
 import statistics
@@ -252,13 +253,24 @@ def _interrupt() -> None:
     raise _Interrupted
 
 
-def _source_options(texts: Sequence[str]) -> dict[str, Any]:
-    """``--source-set key=value`` (value as YAML) -> keyword arguments of the live source."""
+def _source_options(texts: Sequence[str], source: Callable[..., Any]) -> dict[str, Any]:
+    """``--source-set key=value`` (value as YAML; ``a.b=v`` gives ``a={b: v}``) -> keyword arguments
+    of the live source ``source``; a name it does not take is an error before anything compiles."""
     options = parse_overrides(texts)
-    nested = [key for key, value in options.items() if isinstance(value, dict)]
-    if nested:
-        raise ConfigError(f"--source-set: {nested} are not options of a live source (no dotted keys)")
+    try:
+        inspect.signature(source).bind_partial(None, **options)
+    except TypeError as error:
+        raise ConfigError(f"--source-set: {error}; see help(data_tools.live_sources.{source.__name__})") from None
     return options
+
+
+def _live_source(args: argparse.Namespace) -> Callable[..., Any] | None:
+    """The data_tools.live_sources function the chosen mode reads frames with (None: stdin or TCP)."""
+    if args.openpose_dir is None and args.video is None and args.webcam is None:
+        return None
+    from data_tools import live_sources
+
+    return live_sources.follow_openpose_dir if args.openpose_dir is not None else live_sources.video_samples
 
 
 def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdout: TextIO | None = None) -> int:
@@ -290,7 +302,8 @@ def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdo
     from jaxshift.stream import Recogniser, load_config
 
     try:
-        options = _source_options(args.source_set)
+        source_function = _live_source(args)
+        options = _source_options(args.source_set, source_function) if source_function is not None else {}
         config = load_config(args.config, parse_overrides(args.set) or None)
         recogniser = Recogniser(config)
     except (ConfigError, ValueError, OSError) as error:
@@ -312,10 +325,7 @@ def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdo
         else:
             with _stop_on_signals(stop.set):
                 if args.openpose_dir is not None:
-                    from data_tools import live_sources
-
-                    frames = live_sources.follow_openpose_dir(args.openpose_dir, stop=stop,
-                                                              idle_seconds=args.idle_seconds, **options)
+                    frames = source_function(args.openpose_dir, stop=stop, idle_seconds=args.idle_seconds, **options)
                     serve_frames(recogniser, frames, stdout, tally)
                 else:
                     source = args.webcam if args.webcam is not None else args.video

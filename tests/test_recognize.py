@@ -229,3 +229,36 @@ def test_cli_errors_are_reported_not_raised(config_file: Path, tmp_path: Path, c
     assert "nowhere.ckpt: no such checkpoint file" in capsys.readouterr().err
     assert recognize.main([str(config_file), "--stdin", "--set", "smoothing=2"]) == 2
     assert "smoothing must be within [0, 1)" in capsys.readouterr().err
+
+
+def test_video_mode_decides_every_image_and_labels_the_annotation(config_file: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from types import SimpleNamespace
+
+    from data_tools import live_sources
+
+    frames = list(stream.frames_from_sequence(*recording()))[:6]
+    samples = [SimpleNamespace(index=k, frame=frame, found=("body",) if k else (), seconds=0.01)
+               for k, frame in enumerate(frames)]
+    drawn: list[str] = []
+
+    def annotate(samples_in, output, *, label_of):
+        drawn.extend(label_of(sample) for sample in samples_in)
+        return len(drawn)
+
+    monkeypatch.setattr(live_sources, "video_samples", lambda source, **options: iter(samples))
+    monkeypatch.setattr(live_sources, "annotate_video", annotate)
+    out = io.StringIO()
+    tally = recognize.Tally()
+    recognize.run_video(_recogniser(str(config_file)), "clip.avi", {}, Path("out.mp4"), out, tally, threading.Event())
+    answers = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [a["frame"] for a in answers] == [1, 2, 3, 4, 5, 6]
+    assert drawn[:2] == ["unknown (body_invalid)"] * 2
+    assert drawn[2:] == [f"{a['label']} {a['score']:.2f}" for a in answers[2:]]
+    assert "6 images, a body found in 5" in capsys.readouterr().err
+
+
+def test_a_misspelled_source_option_fails_before_compiling(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert recognize.main(["no_such_config.yaml", "--openpose-dir", str(tmp_path), "--source-set", "fsp=30"]) == 2
+    error = capsys.readouterr().err
+    assert "--source-set" in error and "fsp" in error
