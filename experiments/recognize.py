@@ -126,7 +126,8 @@ async def serve_tcp(recogniser: Any, port: int, stop: asyncio.Event, tally: Tall
     """Serve ``127.0.0.1:port`` (0: any free port, given to ``ready``) until ``stop`` is set.
 
     Each client gets its own window; its lines are answered in order. Decisions run on this event
-    loop's thread, one at a time, so clients never share a window or a half-made decision.
+    loop's thread, one at a time and the clients in turn, so clients never share a window or a
+    half-made decision; a client that stops reading stalls only itself.
     """
     from jaxshift.stream import hello_message
 
@@ -156,6 +157,8 @@ async def serve_tcp(recogniser: Any, port: int, stop: asyncio.Event, tally: Tall
                     tally.count(answer)
                     writer.write((_dumps(answer) + "\n").encode())
                     await writer.drain()
+                # A client with many lines buffered would otherwise keep the loop: take turns, a line each.
+                await asyncio.sleep(0)
         except (ConnectionError, asyncio.CancelledError):
             pass
         finally:
