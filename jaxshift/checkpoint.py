@@ -32,7 +32,7 @@ import jax
 import numpy as np
 
 from jaxshift.config import build
-from jaxshift.files import atomic_write
+from jaxshift.files import atomic_write, pause_for_test
 from jaxshift.model import ModelConfig
 
 FORMAT = "jaxshift-checkpoint"
@@ -112,6 +112,7 @@ def save(
     arrays[_META_KEY] = np.frombuffer(header_bytes, dtype=np.uint8)
     with atomic_write(path) as partial, open(partial, "wb") as handle:
         np.savez(handle, **arrays)
+        pause_for_test(f"checkpoint {path.name} epoch {meta.get('epoch')}", handle)
     return path
 
 

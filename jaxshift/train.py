@@ -22,6 +22,7 @@ import dataclasses
 import functools
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +34,7 @@ import numpy as np
 import yaml
 
 from jaxshift import checkpoint, model, tree
-from jaxshift.augment import AugmentConfig, augment
+from jaxshift.augment import AugmentConfig, augment, drop_missing_joints, missing_patterns
 from jaxshift.config import load_yaml, merge, parse_override, to_dict
 from jaxshift.data import (
     ArraySubset,
@@ -44,7 +45,7 @@ from jaxshift.data import (
     num_train_batches,
     train_batch_indices,
 )
-from jaxshift.files import atomic_write
+from jaxshift.files import append_line, atomic_write, pause_for_test, remove_stale_temporaries
 from jaxshift.optim import SGD, OptimConfig, learning_rate, make_sgd, trainable_names
 from jaxshift.parallel import DataParallel, ParallelConfig, make_data_parallel, to_host
 from jaxshift.progress import Progress
@@ -319,7 +320,8 @@ def _check_checkpoint_fits(ckpt_path: Path, meta: dict, info: Any, model_config:
 def _prepare(config: TrainConfig, run_dir: Path, resume: bool) -> _Prepared:
     run_dir = Path(run_dir)
     last = run_dir / "last.ckpt"
-    if resume and not last.exists():
+    # A run killed before its first last.ckpt has a config.yaml: resuming it starts it again.
+    if resume and not last.exists() and not (run_dir / "config.yaml").exists():
         raise TrainingError(f"{run_dir}: nothing to resume (no last.ckpt); start the run without --resume")
     if not resume and (last.exists() or (run_dir / "metrics.jsonl").exists()):
         raise TrainingError(
@@ -344,8 +346,9 @@ def _prepare(config: TrainConfig, run_dir: Path, resume: bool) -> _Prepared:
             f"{config.data.path}: T={frames} frames, not a multiple of {model.TEMPORAL_DOWNSAMPLING} (Shift-GCN halves "
             f"T twice); rebuild the dataset with a frame count such as {max(4, frames // 4 * 4)}"
         )
-    if config.augment.enabled and channels != 3:
-        raise TrainingError(f"augmentation rotates 3-D coordinates but the dataset has C={channels}")
+    if config.augment.enabled and (channels - int(config.data.validity_channel) != 3 or info.channels != "xyz"):
+        raise TrainingError(f"augmentation rotates 3-D coordinates but the dataset has C={channels} "
+                            f"(channels '{info.channels}')")
     model_config = model.ModelConfig(
         num_classes=len(info.class_names), num_joints=joints, num_persons=persons, in_channels=channels,
         shift_gradient=config.model.shift_gradient,
@@ -361,17 +364,23 @@ def _prepare(config: TrainConfig, run_dir: Path, resume: bool) -> _Prepared:
     learnable = config.transfer.learnable_blocks() if config.transfer else None
     prepared = _Prepared(config, run_dir, info, train, val, model_config, parallel, learnable)
 
-    if resume:
+    if resume and last.exists():
         ckpt = checkpoint.load(last)
         _check_checkpoint_fits(last, ckpt.meta, info, model_config, require_classes=True, what="the run's last.ckpt")
         if ckpt.opt_state is None:
             raise TrainingError(f"{last}: has no optimiser state; it cannot be resumed")
+        missing = [key for key in ("epoch", "step", "best_val_top1", "best_epoch") if key not in ckpt.meta]
+        if missing:
+            raise TrainingError(f"{last}: its meta lacks {missing}: not written by fit, it cannot be resumed")
         prepared.params, prepared.state, prepared.opt_state = ckpt.params, ckpt.state, ckpt.opt_state
         prepared.start_epoch = int(ckpt.meta["epoch"])
         prepared.step = int(ckpt.meta["step"])
         prepared.best_val_top1 = float(ckpt.meta["best_val_top1"])
         prepared.best_epoch = int(ckpt.meta["best_epoch"])
         return prepared
+    if resume:
+        print(f"{run_dir}: no last.ckpt (the run stopped before its first epoch ended); starting it again at epoch 1",
+              file=sys.stderr)
 
     init_key, classifier_key = jax.random.split(jax.random.key(config.seed))
     if config.transfer is None:
@@ -422,12 +431,30 @@ def _write_json(path: Path, data: dict) -> None:
 
 
 def _trim_metrics(path: Path, keep_epochs: int) -> None:
-    """On resume: drop lines of epochs that will be run again (written before an interruption)."""
+    """On resume: drop the lines of epochs that will be run again, and an incomplete last line (the
+    process was killed while appending it; said on stderr). Any other line that is not a record is
+    a TrainingError naming the file and line."""
     if not path.exists():
         return
-    lines = [line for line in path.read_text().splitlines() if line.strip()]
-    kept = [line for line in lines if json.loads(line)["epoch"] <= keep_epochs]
-    path.write_text("".join(line + "\n" for line in kept))
+    *complete, incomplete = path.read_bytes().split(b"\n")
+    kept = []
+    for number, raw in enumerate(complete, start=1):
+        if not raw.strip():
+            continue
+        try:
+            record = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise TrainingError(f"{path}:{number}: not a JSON line ({error}); fix or remove the line, then resume") from None
+        if not isinstance(record, dict) or not isinstance(record.get("epoch"), int):
+            raise TrainingError(f"{path}:{number}: not a metrics record (a JSON object with an integer 'epoch')")
+        if record["epoch"] <= keep_epochs:
+            kept.append(raw + b"\n")
+    if incomplete:
+        print(f"{path}:{len(complete) + 1}: dropped an incomplete last line ({len(incomplete)} bytes, written when "
+              "the run was stopped)", file=sys.stderr)
+    if incomplete or len(kept) != len(complete):
+        with atomic_write(path) as partial:
+            partial.write_bytes(b"".join(kept))
 
 
 def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResult:
@@ -455,7 +482,11 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
     writer = jax.process_index() == 0
     run_dir.mkdir(parents=True, exist_ok=True)
     if writer:
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+        for temporary, size in remove_stale_temporaries(run_dir):
+            print(f"{run_dir}: removed {temporary.name} ({size / 2**20:.1f} MiB), left by a write that was interrupted",
+                  file=sys.stderr)
+        with atomic_write(run_dir / "config.yaml") as partial:
+            partial.write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
     metrics_path, summary_path = run_dir / "metrics.jsonl", run_dir / "summary.json"
     last_path, best_path = run_dir / "last.ckpt", run_dir / "best.ckpt"
     if writer:
@@ -470,6 +501,11 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
     if config.transfer is not None and config.transfer.frozen_bn == "freeze":
         frozen_state = tuple(sorted(block for block in prepared.state if block not in prepared.learnable_blocks))
     train_step = make_train_step(prepared.model_config, sgd, config.augment)
+    dropout = config.augment.enabled and config.augment.missing_joints > 0
+    patterns = missing_patterns(prepared.train.mask) if dropout else None
+    if dropout and len(patterns) == 0:
+        raise TrainingError(f"{config.data.path}: augment.missing_joints draws from the training set's incomplete "
+                            "samples, and it has none (build it with preprocess.partial: true)")
     params = parallel.replicate(prepared.params)
     state = parallel.replicate(prepared.state)
     opt_state = parallel.replicate(prepared.opt_state)
@@ -508,7 +544,9 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
         first_step_done = None
         with Progress(steps_per_epoch * data.batch_size, f"epoch {epoch + 1}/{config.epochs}", unit="samples",
                       enabled=config.progress) as bar:
-            batches = iterate(prepared.train, order, data.batch_size, prefetch=data.prefetch,
+            epoch_train = prepared.train if not dropout else drop_missing_joints(
+                prepared.train, patterns, config.augment.missing_joints, seed=config.seed, epoch=epoch)
+            batches = iterate(epoch_train, order, data.batch_size, prefetch=data.prefetch,
                               place=parallel.place_batch, pad=False)
             for batch_index, batch in enumerate(batches):
                 key = jax.random.fold_in(epoch_key, batch_index)
@@ -524,6 +562,7 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
                         first_step_done = (time.perf_counter(), seen)
                 step += 1
                 pending = (metrics, int(batch.labels.shape[0]))
+                pause_for_test(f"step {step}")
             loss_sum, correct_sum, seen = _account(pending, loss_sum, correct_sum, seen, step_losses, bar)
             if not math.isfinite(step_losses[-1]):
                 raise diverged(step_losses[-1], step, epoch, steps_per_epoch - 1)
@@ -544,8 +583,7 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
             "train_samples_per_s": rate, "epoch_s": time.perf_counter() - bar.start,
         }
         if writer:
-            with metrics_path.open("a") as handle:
-                handle.write(json.dumps(record) + "\n")
+            append_line(metrics_path, json.dumps(record), test_point=f"metrics epoch {epoch + 1}")
         if config.progress:
             print(f"epoch {epoch + 1}: train loss {record['train_loss']:.4f} top1 {record['train_top1']:.2f}% | "
                   f"val loss {last_val['loss']:.4f} top1 {last_val['top1']:.2f}% | "

@@ -7,6 +7,7 @@ so the whole module compiles one train step and one eval step.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import jax
@@ -95,7 +96,7 @@ def reference_run(world) -> dict:
     return {"result": result, "run_dir": run_dir, "weights": weights(result.last_checkpoint)}
 
 
-def test_run_folder_and_metrics(reference_run):
+def test_run_folder_and_metrics(world, reference_run):
     run_dir, result = reference_run["run_dir"], reference_run["result"]
     assert sorted(p.name for p in run_dir.iterdir()) == ["best.ckpt", "config.yaml", "last.ckpt", "metrics.jsonl", "summary.json"]
     records = [json.loads(line) for line in result.metrics_path.read_text().splitlines()]
@@ -110,11 +111,7 @@ def test_run_folder_and_metrics(reference_run):
     assert meta["layout"] == "hand" and meta["class_names"] == ["action0", "action1", "action2"]
     assert meta["epoch"] == result.best_epoch and meta["model_config"]["num_classes"] == 3
     assert len(result.step_losses) == 6 and all(np.isfinite(result.step_losses))
-    assert load_train_config(run_dir / "config.yaml") == make_config_from(run_dir)
-
-
-def make_config_from(run_dir: Path) -> TrainConfig:
-    return load_train_config(run_dir / "config.yaml")
+    assert load_train_config(run_dir / "config.yaml") == make_config(world)  # what was written is the run's config
 
 
 def test_frozen_blocks_bit_identical_and_classifier_replaced(world, reference_run):
@@ -169,6 +166,74 @@ def test_resume_after_interruption_matches_uninterrupted(world, reference_run, m
     # Resuming a finished run with more epochs continues it; with a changed recipe it is refused.
     with pytest.raises(TrainingError, match=r"differs from the run's config.yaml in: optim.lr: 0.05 -> 0.1"):
         fit(make_config(world, optim={"lr": 0.1}), run_dir, resume=True)
+
+
+def copy_of_run(reference_run: dict, to: Path) -> Path:
+    shutil.copytree(reference_run["run_dir"], to)
+    return to
+
+
+def test_resume_cleans_what_a_kill_left(world, reference_run, tmp_path, monkeypatch, capfd):
+    # What a SIGKILL leaves (tests/test_crash.py makes it for real): a checkpoint's temporary (this
+    # version's name and an earlier one's) and half a metrics line.
+    run_dir = copy_of_run(reference_run, tmp_path / "killed")
+    complete = (run_dir / "metrics.jsonl").read_bytes()
+    with (run_dir / "metrics.jsonl").open("ab") as handle:
+        handle.write(b'{"epoch": 3, "step": 9, "lr": 0.0')
+    (run_dir / ".last.ckpt.0123abcd.partial.ckpt").write_bytes(b"x" * 2**20)
+    (run_dir / ".best.ckpt.k2j_9x0q.ckpt").write_bytes(b"x" * 2**19)
+    written = []
+    real_atomic_write = train.atomic_write
+
+    def recording_atomic_write(path):
+        written.append(Path(path).name)
+        return real_atomic_write(path)
+
+    monkeypatch.setattr(train, "atomic_write", recording_atomic_write)
+    capfd.readouterr()
+    fit(make_config(world), run_dir, resume=True)  # the run is complete: nothing trains
+    stderr = capfd.readouterr().err
+    assert "removed .best.ckpt.k2j_9x0q.ckpt (0.5 MiB), left by a write that was interrupted" in stderr
+    assert "removed .last.ckpt.0123abcd.partial.ckpt (1.0 MiB)" in stderr
+    assert "metrics.jsonl:3: dropped an incomplete last line (33 bytes" in stderr
+    assert (run_dir / "metrics.jsonl").read_bytes() == complete
+    assert sorted(p.name for p in run_dir.iterdir()) == sorted(p.name for p in reference_run["run_dir"].iterdir())
+    assert written[:2] == ["config.yaml", "metrics.jsonl"]  # both replaced atomically
+
+
+def test_a_bad_metrics_line_before_the_last_is_an_error(world, reference_run, tmp_path):
+    run_dir = copy_of_run(reference_run, tmp_path / "bad_metrics")
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    for replaced, message in (("{not json", r"metrics.jsonl:1: not a JSON line \(Expecting property name"),
+                              ('{"step": 3}', r"metrics.jsonl:1: not a metrics record")):
+        (run_dir / "metrics.jsonl").write_text("\n".join([replaced] + lines[1:]) + "\n")
+        with pytest.raises(TrainingError, match=message):
+            fit(make_config(world), run_dir, resume=True)
+
+
+def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_again(world, reference_run, tmp_path, capfd):
+    # Killed while writing epoch 1's best.ckpt: config.yaml and epoch 1's metrics line exist, no last.ckpt.
+    run_dir = tmp_path / "early"
+    run_dir.mkdir()
+    for name in ("config.yaml", "summary.json"):
+        shutil.copy(reference_run["run_dir"] / name, run_dir / name)
+    (run_dir / "metrics.jsonl").write_text((reference_run["run_dir"] / "metrics.jsonl").read_text().splitlines()[0] + "\n")
+    with pytest.raises(TrainingError, match="already holds a run; continue it with --resume"):
+        fit(make_config(world), run_dir)
+    capfd.readouterr()
+    resumed = fit(make_config(world), run_dir, resume=True)
+    assert "no last.ckpt (the run stopped before its first epoch ended); starting it again at epoch 1" in capfd.readouterr().err
+    assert_identical(weights(resumed.last_checkpoint), reference_run["weights"])
+    assert [json.loads(line)["epoch"] for line in resumed.metrics_path.read_text().splitlines()] == [1, 2]
+
+
+def test_resume_needs_a_last_ckpt_written_by_fit(world, reference_run, tmp_path):
+    run_dir = copy_of_run(reference_run, tmp_path / "foreign_last")
+    ckpt = checkpoint.load(run_dir / "last.ckpt")
+    checkpoint.save(run_dir / "last.ckpt", params=ckpt.params, state=ckpt.state, opt_state=ckpt.opt_state,
+                    meta={key: value for key, value in ckpt.meta.items() if key != "step"})
+    with pytest.raises(TrainingError, match=r"last.ckpt: its meta lacks \['step'\]: not written by fit"):
+        fit(make_config(world), run_dir, resume=True)
 
 
 def test_nan_loss_stops_naming_the_step_and_keeps_last_good_checkpoint(world):
