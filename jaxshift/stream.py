@@ -42,7 +42,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Literal, Mapping, Sequence
+from typing import Any, Iterator, Literal, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -422,7 +422,9 @@ class Recogniser:
             # The build drops these windows too: the group is not valid in them.
             return str(error).removeprefix(f"sample '{window.sample_id}': ")
         x = self._blank(name)
-        x[0, 0] = sample.joints[:, 0]  # (T, V, 3); further persons stay zero, as absent ones in training
+        # (T, V, 3). Unobserved joints (a config that keeps partial frames) and further persons are
+        # zeros, as the training loader feeds them.
+        x[0, 0] = np.where(sample.mask[:, 0, :, None], sample.joints[:, 0], np.float32(0.0))
         return x
 
     def model_inputs(self, window: Any) -> dict[str, np.ndarray | str]:
@@ -501,7 +503,8 @@ class Stream:
 
     def push(self, frame: Frame) -> Decision:
         """Add ``frame`` to the window and decide on the window. A timestamp not after the previous
-        frame's is refused (ValueError), as is anything but a :class:`Frame`; the window is unchanged then."""
+        frame's is refused (ValueError), anything but a :class:`Frame` too (TypeError); the window is
+        unchanged then."""
         started = time.perf_counter()
         if not isinstance(frame, Frame):
             raise TypeError(f"Stream.push takes a jaxshift.stream.Frame, got {type(frame).__name__}")
@@ -681,7 +684,7 @@ def measure_latency(recogniser: Recogniser, frames: Sequence[Frame], repeats: in
     }
 
 
-def frames_from_sequence(joints: np.ndarray, mask: np.ndarray, frame_time: np.ndarray) -> Iterable[Frame]:
+def frames_from_sequence(joints: np.ndarray, mask: np.ndarray, frame_time: np.ndarray) -> Iterator[Frame]:
     """Frames of a recorded wholebody sequence of person 0: joints (T, M, 39, 3), mask (T, M, 39),
     frame_time (T,); a joint is given confidence 1 where observed, 0 (coordinates 0) where not."""
     for t in range(len(frame_time)):
