@@ -73,6 +73,11 @@ def error_message(line: int, error: str, message: Any = None) -> dict[str, Any]:
     return answer
 
 
+def _refuse_constant(name: str) -> Any:
+    # Python's json reads NaN and Infinity, which JSON does not have (and which could not be echoed back).
+    raise ValueError(f"not JSON: {name} is not a JSON number; send finite numbers (null for a joint not seen)")
+
+
 def answer_line(live: Any, text: str, line: int) -> dict[str, Any] | None:
     """The answer to one protocol line (None for a blank one): a decision, a reset, or an error."""
     from jaxshift.stream import ProtocolError, frame_from_message
@@ -80,9 +85,11 @@ def answer_line(live: Any, text: str, line: int) -> dict[str, Any] | None:
     if not text.strip():
         return None
     try:
-        message = json.loads(text)
+        message = json.loads(text, parse_constant=_refuse_constant)
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         return error_message(line, f"not JSON: {error}")
+    except ValueError as error:
+        return error_message(line, str(error))
     if isinstance(message, dict) and message.get("type") == "reset":
         live.reset()
         return {"type": "reset", "line": line} | ({"id": message["id"]} if "id" in message else {})

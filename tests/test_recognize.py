@@ -76,7 +76,10 @@ def test_stdin_answers_every_line_in_order(config_file: Path) -> None:
     lines = frame_lines()
     nan_joints = json.loads(lines[5])
     nan_joints["joints"][3] = [0.0, float("nan"), 0.0]
-    script = (lines[:5] + [MALFORMED[0], "", json.dumps(nan_joints), lines[4], '{"type": "reset", "id": "r"}']
+    huge_joints = json.loads(lines[5])
+    huge_joints["joints"][0][0] = "HUGE"
+    huge = json.dumps(huge_joints).replace('"HUGE"', "1e999")
+    script = (lines[:5] + [MALFORMED[0], "", json.dumps(nan_joints), huge, lines[4], '{"type": "reset", "id": "r"}']
               + lines[5:8])
     out = io.StringIO()
     tally = recognize.Tally()
@@ -86,16 +89,17 @@ def test_stdin_answers_every_line_in_order(config_file: Path) -> None:
     assert answers[0]["window"] == {"frames": WINDOW, "seconds": None} and answers[0]["num_frames"] == 8
     answers = answers[1:]
     # The blank line (7) gets no answer; every other line exactly one, in order.
-    assert [a["line"] for a in answers] == [1, 2, 3, 4, 5, 6, 8, 9, 10, 11, 12, 13]
-    assert [a["type"] for a in answers] == ["decision"] * 5 + ["error"] * 3 + ["reset"] + ["decision"] * 3
+    assert [a["line"] for a in answers] == [1, 2, 3, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14]
+    assert [a["type"] for a in answers] == ["decision"] * 5 + ["error"] * 4 + ["reset"] + ["decision"] * 3
     assert "not JSON" in answers[5]["error"]
-    assert "non-finite" in answers[6]["error"] and answers[6]["id"] == 5
-    assert "not after the previous" in answers[7]["error"] and answers[7]["id"] == 4
-    assert answers[8] == {"type": "reset", "line": 10, "id": "r"}
+    assert "NaN is not a JSON number" in answers[6]["error"]
+    assert "non-finite coordinates at 1 joints (head)" in answers[7]["error"] and answers[7]["id"] == 5
+    assert "not after the previous" in answers[8]["error"] and answers[8]["id"] == 4
+    assert answers[9] == {"type": "reset", "line": 11, "id": "r"}
     # After the reset the window starts again: one frame cannot be decided.
-    assert answers[9]["frames"] == 1 and answers[9]["label"] == "unknown" and answers[9]["case"] == "body_invalid"
+    assert answers[10]["frames"] == 1 and answers[10]["label"] == "unknown" and answers[10]["case"] == "body_invalid"
     assert answers[4]["frames"] == 5 and answers[4]["label"] != "unknown" and answers[4]["id"] == 4
-    assert (tally.decided, tally.unknown, tally.errors) == (4, 4, 3)
+    assert (tally.decided, tally.unknown, tally.errors) == (4, 4, 4)
 
 
 def _rss_kib(pid: int) -> int:
