@@ -301,6 +301,10 @@ def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdo
                         help="--openpose-dir: stop after S seconds without a new frame (default: follow forever)")
     parser.add_argument("--annotate", type=Path, metavar="OUT",
                         help="--video/--webcam: also write the images with skeleton and decision (.mp4 or .avi)")
+    parser.add_argument("--cpu-devices", type=int, metavar="N",
+                        help="CPU-only tuning: one JAX CPU device per core, N of them (at most 3 are used by "
+                             "body_left_right), and XLA's helper threads on idle cores only (README, "
+                             "jaxshift.realtime); default: JAX's own devices, threads untouched")
     args = parser.parse_args(argv)
     stdin = stdin if stdin is not None else sys.stdin
     stdout = stdout if stdout is not None else sys.stdout
@@ -309,18 +313,27 @@ def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdo
     if args.idle_seconds is not None and args.openpose_dir is None:
         parser.error("--idle-seconds needs --openpose-dir")
 
+    if args.cpu_devices is not None:
+        from jaxshift.cpu_devices import request_cpu_devices
+
+        if args.cpu_devices < 1:
+            parser.error("--cpu-devices must be >= 1")
+        if not request_cpu_devices(args.cpu_devices):
+            print("note: --cpu-devices had no effect (JAX was started already, or XLA_FLAGS sets a count)",
+                  file=sys.stderr)
     from jaxshift.stream import Recogniser, load_config
 
     try:
         source_function = _live_source(args)
         options = _source_options(args.source_set, source_function) if source_function is not None else {}
         config = load_config(args.config, parse_overrides(args.set) or None)
-        recogniser = Recogniser(config)
+        recogniser = Recogniser(config, idle_helper_threads=args.cpu_devices is not None)
     except (ConfigError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"recognise: {config.combine} over {', '.join(f'{n} ({g})' for n, g in recogniser.groups.items())}, "
-          f"T={recogniser.frames}, compiled in {recogniser.compile_seconds:.1f} s", file=sys.stderr, flush=True)
+          f"T={recogniser.frames}, on {', '.join(str(d) for d in recogniser.devices)}, compiled in "
+          f"{recogniser.compile_seconds:.1f} s", file=sys.stderr, flush=True)
     tally = Tally()
     stop = threading.Event()
     try:

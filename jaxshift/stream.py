@@ -352,6 +352,7 @@ class Recogniser:
         devices = list(devices) if devices is not None else jax.devices()
         if not devices:
             raise ValueError("Recogniser: no devices given")
+        self.devices = tuple(devices)
         start = time.perf_counter()
         self._decider: EnsembleDecider | None = None
         self._scorers: dict[str, _Scorer] = {}
