@@ -9,6 +9,11 @@ Every row of a table says on how many samples it was measured. Weights found by 
 tuned on the same validation samples they are reported on (as the thesis's "trial and error" was),
 so those rows are optimistic; the rows with the configured (thesis) weights are not tuned.
 
+``coverage_fusion`` fuses networks that need not hold the same samples (e.g. body, left hand, right
+hand of partial builds): each network's scores weighted by the share of its joint group seen in the
+sample (``jaxshift.fusion.coverage_cases``), weights from the same grid search; a sample is decided
+when any network saw part of its group.
+
 ``ensembles`` (e.g. the 4-stream ensemble of ``experiments/configs/fusion_nw_ucla.yaml``) fuse named
 networks with fixed weightings and a grid search. With ``search_split``/``search_subset`` set, an
 ensemble's weights are searched on those samples (a held-out part of the training set) and only
@@ -30,6 +35,7 @@ import numpy as np
 from experiments import thesis
 from jaxshift import fusion, plots
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
+from jaxshift.dataset import open_dataset
 from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
 from jaxshift.fusion import HandRuleWeights
 from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
@@ -100,6 +106,24 @@ class EnsembleConfig:
 
 
 @dataclass(frozen=True)
+class CoverageFusionConfig:
+    """Coverage-weighted fusion of ``networks`` (each from a checkpoint and its dataset, whose masks
+    give the coverage). weights: a fixed weighting reported beside the searched one (default equal)."""
+
+    networks: tuple[str, ...] = ("body", "left_hand", "right_hand")
+    weights: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.networks) < 1 or len(set(self.networks)) != len(self.networks):
+            raise ValueError(f"networks: give distinct networks, got {list(self.networks)}")
+        if self.weights is not None:
+            fusion.check_weights(self.weights, len(self.networks), what="coverage_fusion.weights")
+
+    def fixed_weights(self) -> tuple[float, ...]:
+        return self.weights if self.weights is not None else fusion.renormalised((1.0 / len(self.networks),) * len(self.networks))
+
+
+@dataclass(frozen=True)
 class SearchConfig:
     enabled: bool = True
     step: float = 0.01
@@ -120,6 +144,7 @@ class FusionSearchConfig:
     body_hands: BodyHandsConfig | None = field(default_factory=BodyHandsConfig)
     body_left_right: BodyLeftRightConfig | None = field(default_factory=BodyLeftRightConfig)
     ensembles: dict[str, EnsembleConfig] = field(default_factory=dict)
+    coverage_fusion: CoverageFusionConfig | None = None
     search: SearchConfig = field(default_factory=SearchConfig)
     search_split: str | None = None
     search_subset: str | None = None
@@ -150,6 +175,13 @@ class FusionSearchConfig:
             rule = self.body_left_right
             wanted += [("body_left_right.body", rule.body), ("body_left_right.left", rule.left),
                        ("body_left_right.right", rule.right)]
+        if self.coverage_fusion is not None:
+            wanted += [("coverage_fusion.networks", name) for name in self.coverage_fusion.networks]
+            lacking = [name for name in self.coverage_fusion.networks
+                       if name in self.networks and self.networks[name].dataset is None]
+            if lacking:
+                raise ValueError(f"coverage_fusion.networks {lacking} come from scores files; coverage is read from "
+                                 "a network's dataset, so give each a checkpoint and its dataset")
         for where, name in wanted:
             if name not in self.networks:
                 raise ValueError(f"{where} names network '{name}', which is not in networks: {sorted(self.networks)}")
@@ -178,6 +210,51 @@ def load_network_scores(config: FusionSearchConfig, *, base: Path = Path("."), s
                 batch_size=config.batch_size, name=name,
             )
     return scores
+
+
+def dataset_coverage(path: Path, split: str | None, subset: str | None) -> dict[str, float]:
+    """Sample id -> :func:`jaxshift.fusion.sample_coverage` for the samples of a group dataset
+    (those that ``split`` assigns to ``subset``; all with split None)."""
+    with open_dataset(path) as dataset:
+        indices = range(len(dataset)) if split is None else dataset.split_indices(split, subset)
+        coverage = {}
+        for index in indices:
+            sample = dataset.sequence(int(index))
+            coverage[sample.sample_id] = fusion.sample_coverage(sample.mask, sample.filled)
+    return coverage
+
+
+def network_coverage(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, dict[str, float]]:
+    """The coverage maps of the networks ``coverage_fusion`` uses, on the reported samples."""
+    if config.coverage_fusion is None:
+        return {}
+    return {name: dataset_coverage(base / config.networks[name].dataset, config.split, config.subset)
+            for name in config.coverage_fusion.networks}
+
+
+def coverage_section(scores: dict[str, Scores], coverage: dict[str, dict[str, float]], config: FusionSearchConfig,
+                     fused: dict[str, Scores]) -> dict[str, Any]:
+    """Coverage-weighted fusion on the union of its networks' samples: the fixed and the searched
+    weighting, with how many samples got a decision."""
+    spec, k = config.coverage_fusion, config.report_k
+    cases = fusion.coverage_cases([scores[n] for n in spec.networks], [coverage[n] for n in spec.networks])
+    decided = int(cases.decided.sum())
+    where = f"samples any of {list(spec.networks)} saw ({decided})"
+    weights = spec.fixed_weights()
+    fused["coverage fusion"] = fusion.coverage_fuse(cases, weights)
+    rows = [_row("coverage fusion", fused["coverage fusion"], k, weights=_weights_label(spec.networks, weights),
+                 samples=where)]
+    section: dict[str, Any] = {"networks": list(spec.networks), "num_samples": len(cases), "decided": decided,
+                               "rows": rows}
+    if config.search.enabled and decided:
+        started = time.perf_counter()
+        result = fusion.coverage_search(cases, step=config.search.step, secondary_k=config.search.secondary_k)
+        best = fusion.renormalised(result.best_weights)
+        fused["coverage fusion (searched)"] = fusion.coverage_fuse(cases, best, name="coverage fusion (searched)")
+        rows.append(_row("coverage fusion", fused["coverage fusion (searched)"], k,
+                         weights=_weights_label(spec.networks, best), samples=where, tuned=True))
+        section["search"] = result.to_dict() | {"seconds": time.perf_counter() - started}
+    return section
 
 
 # ----------------------------------------------------------------------------------------------
@@ -246,9 +323,11 @@ def ensemble_section(name: str, spec: EnsembleConfig, scores: dict[str, Scores],
 
 
 def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
-                  search_scores: dict[str, Scores] | None = None) -> dict[str, Any]:
+                  search_scores: dict[str, Scores] | None = None,
+                  coverage: dict[str, dict[str, float]] | None = None) -> dict[str, Any]:
     """Tables 6.6-6.8 and the configured ensembles as data (plus the fused Scores under the private
-    key ``_fused``). ``search_scores``: the networks on the search samples, for the ensembles."""
+    key ``_fused``). ``search_scores``: the networks on the search samples, for the ensembles;
+    ``coverage``: :func:`network_coverage`, for ``coverage_fusion``."""
     k = config.report_k
     report: dict[str, Any] = {
         "title": config.title,
@@ -339,6 +418,10 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
     if config.ensembles:
         report["ensembles"] = {name: ensemble_section(name, spec, scores, config, search_scores, fused)
                                for name, spec in config.ensembles.items()}
+    if config.coverage_fusion is not None:
+        if coverage is None:
+            raise ValueError("coverage_fusion needs the networks' coverage (network_coverage)")
+        report["coverage_fusion"] = coverage_section(scores, coverage, config, fused)
     report["_fused"] = fused
     return report
 
@@ -443,6 +526,12 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion
                 + f"): {search['grid_points']} weightings, best {_weights_text(search['best_weights'])} with top-1 "
                 f"{100.0 * search['top1']:.2f} % there, shared by {search['grid_points_with_best_top1']} grid points.", "",
             ]
+    if "coverage_fusion" in report:
+        section = report["coverage_fusion"]
+        lines += [f"{h} Coverage-weighted fusion: {' + '.join(section['networks'])}", "",
+                  f"{section['decided']} of {section['num_samples']} samples decided (a network saw part of its "
+                  "group); each network's scores weighted by the share of its group it saw.", "",
+                  *ensemble_table(section["rows"], k), ""]
     if confusion:
         lines += [f"{h} Confusion matrices", ""]
         for name, files in confusion.items():
@@ -555,7 +644,7 @@ def run(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Any]
     search_scores = None
     if config.search_split is not None and config.ensembles:
         search_scores = load_network_scores(config, base=base, search=True)
-    report = fusion_report(scores, config, search_scores)
+    report = fusion_report(scores, config, search_scores, network_coverage(config, base=base))
     data = write_outputs(report, scores, base / config.out_dir)
     write_recognition_config(config, data, base=base)
     return data
