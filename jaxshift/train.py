@@ -430,14 +430,13 @@ def _write_json(path: Path, data: dict) -> None:
         partial.write_text(json.dumps(data, indent=2) + "\n")
 
 
-def _trim_metrics(path: Path, keep_epochs: int) -> None:
-    """On resume: drop the lines of epochs that will be run again, and an incomplete last line (the
-    process was killed while appending it; said on stderr). Any other line that is not a record is
-    a TrainingError naming the file and line."""
-    if not path.exists():
-        return
+def read_metrics(path: str | Path) -> tuple[list[dict[str, Any]], bytes]:
+    """The epoch records of a run's ``metrics.jsonl``, and its incomplete last line (``b""`` when the
+    file ends with a newline): what a process killed while appending leaves. Any other line that is
+    not a record (a JSON object with an integer ``epoch``) is a TrainingError naming the file and line."""
+    path = Path(path)
     *complete, incomplete = path.read_bytes().split(b"\n")
-    kept = []
+    records = []
     for number, raw in enumerate(complete, start=1):
         if not raw.strip():
             continue
@@ -447,14 +446,24 @@ def _trim_metrics(path: Path, keep_epochs: int) -> None:
             raise TrainingError(f"{path}:{number}: not a JSON line ({error}); fix or remove the line, then resume") from None
         if not isinstance(record, dict) or not isinstance(record.get("epoch"), int):
             raise TrainingError(f"{path}:{number}: not a metrics record (a JSON object with an integer 'epoch')")
-        if record["epoch"] <= keep_epochs:
-            kept.append(raw + b"\n")
+        records.append(record)
+    return records, incomplete
+
+
+def _trim_metrics(path: Path, keep_epochs: int) -> None:
+    """On resume: drop the lines of epochs that will be run again, and an incomplete last line (said
+    on stderr); the file is replaced atomically."""
+    if not path.exists():
+        return
+    records, incomplete = read_metrics(path)
     if incomplete:
-        print(f"{path}:{len(complete) + 1}: dropped an incomplete last line ({len(incomplete)} bytes, written when "
+        line = path.read_bytes().count(b"\n") + 1
+        print(f"{path}:{line}: dropped an incomplete last line ({len(incomplete)} bytes, written when "
               "the run was stopped)", file=sys.stderr)
-    if incomplete or len(kept) != len(complete):
+    kept = [record for record in records if record["epoch"] <= keep_epochs]
+    if incomplete or len(kept) != len(records):
         with atomic_write(path) as partial:
-            partial.write_bytes(b"".join(kept))
+            partial.write_text("".join(json.dumps(record) + "\n" for record in kept))
 
 
 def fit(config: TrainConfig, run_dir: Path, *, resume: bool = False) -> RunResult:
