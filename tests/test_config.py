@@ -54,6 +54,13 @@ def test_round_trip_through_yaml_data(tmp_path):
         ("name: ''\n", r"field '<top level>': name must not be empty"),
         ("name: [unclosed\n", r"run.yaml:2: not valid YAML"),
         ("- a\n- b\n", r"run.yaml:1: expected a mapping at the top level"),
+        # YAML itself keeps a duplicate key's last value silently; a config that says two things is refused.
+        ("name: a\nenabled: true\nname: b\n", r"run.yaml:3: duplicate key 'name' \(first at line 1\)"),
+        ("name: a\nschedule:\n  lr: 0.1\n  milestones: [3]\n  lr: 0.2\n",
+         r"run.yaml:5: duplicate key 'schedule.lr' \(first at line 3\)"),
+        ("name: a\nweights: {body: 1, hand: 2, body: 3}\n", r"run.yaml:2: duplicate key 'weights.body' \(first at line 2\)"),
+        ("name: a\nweights:\n  1: 0.5\n  0x1: 0.7\n", r"run.yaml:4: duplicate key 'weights.0x1' \(first at line 3\)"),
+        ("- name: a\n- name: b\n  mode: exact\n  name: c\n", r"run.yaml:4: duplicate key '1.name' \(first at line 2\)"),
     ],
 )
 def test_errors_name_file_line_and_field(tmp_path, text, message):
@@ -79,23 +86,6 @@ def test_overrides_merge_before_validation(tmp_path):
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read config"):
         load_yaml(Run, tmp_path / "absent.yaml")
-
-
-@pytest.mark.parametrize(
-    "text, message",
-    [
-        ("name: a\nenabled: true\nname: b\n", r"run.yaml:3: duplicate key 'name' \(first at line 1\)"),
-        ("name: a\nschedule:\n  lr: 0.1\n  milestones: [3]\n  lr: 0.2\n",
-         r"run.yaml:5: duplicate key 'schedule.lr' \(first at line 3\)"),
-        ("name: a\nweights: {body: 1, hand: 2, body: 3}\n", r"run.yaml:2: duplicate key 'weights.body' \(first at line 2\)"),
-        ("name: a\nweights:\n  1: 0.5\n  0x1: 0.7\n", r"run.yaml:4: duplicate key 'weights.0x1' \(first at line 3\)"),
-        ("- name: a\n- name: b\n  mode: exact\n  name: c\n", r"run.yaml:4: duplicate key '1.name' \(first at line 2\)"),
-    ],
-)
-def test_a_duplicate_key_names_both_lines(tmp_path, text, message):
-    # YAML itself keeps the last value silently; a config that says two things is refused.
-    with pytest.raises(ConfigError, match=message):
-        load_yaml(Run, write(tmp_path, text))
 
 
 def test_a_merge_key_may_be_overridden(tmp_path):
