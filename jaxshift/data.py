@@ -14,6 +14,12 @@ bone_motion), computed from the dataset layout's bones once, when the subset is 
 person stays zero in every stream. Augmentation in the train step then acts on the stream: rotation
 and scale commute with bones and motions, a temporal crop resamples the stream itself.
 
+Partial samples (a dataset built with ``preprocess.partial: true``, recorded in its preprocessing):
+a missing joint of a present person is fed as zeros instead of being an error, and the subset keeps
+the validity ``mask`` of its stream. ``validity_channel`` appends that mask as one more input channel
+(C + 1, the model's ``in_channels`` follows), so a network can tell a zero coordinate from an
+unseen joint.
+
 Batches: the order of epoch ``e`` is a permutation drawn from ``(seed, e)`` alone, so a resumed run
 sees exactly the batches an uninterrupted one would. ``drop_last`` drops the final partial training
 batch like the reference's ``DataLoader(drop_last=True)``; evaluation batches are padded to a full
@@ -48,6 +54,7 @@ class DataConfig:
     train/val subsets are that split's values for training and for validation.
     prefetch: batches prepared ahead of the train step on a background thread (0 = none).
     stream: the input stream the network sees: joint, bone, joint_motion or bone_motion.
+    validity_channel: append the stream's validity mask (1 observed, 0 missing) as a last channel.
     """
 
     path: str
@@ -59,6 +66,7 @@ class DataConfig:
     drop_last: bool = True
     prefetch: int = 2
     stream: Literal["joint", "bone", "joint_motion", "bone_motion"] = "joint"
+    validity_channel: bool = False
 
     def __post_init__(self) -> None:
         if self.stream not in INPUT_STREAMS:
@@ -75,12 +83,15 @@ class ArraySubset:
     """One subset of a split, dense and ready for the model.
 
     x: (N, M, T, V, C) float32, absent persons zeroed. labels: (N,) int32. sample_ids: (N,) str.
+    mask: (N, M, T, V) bool, where the stream is observed (False for absent persons and, in a
+    partial dataset, for missing joints); None when not kept.
     """
 
     name: str
     x: np.ndarray
     labels: np.ndarray
     sample_ids: np.ndarray
+    mask: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.labels.shape[0])
@@ -110,23 +121,24 @@ def _check_frame_counts(dataset: Dataset, indices: np.ndarray) -> int:
 
 
 def _dense_joints(dataset: Dataset, indices: np.ndarray, frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of ``indices`` as (N, T, M, V, 3) joints and (N, T, M, V) mask, read in one pass."""
-    handle = dataset._file()
+    """Rows of ``indices`` as (N, T, M, V, C) joints and (N, T, M, V) mask, read in one pass."""
     starts = dataset.offsets[indices]
     rows = (starts[:, None] + np.arange(frames)[None, :]).reshape(-1)
     # h5py fancy indexing wants increasing rows; read the covering block once and gather in memory.
     low, high = int(rows.min()), int(rows.max()) + 1
-    joints = handle["joints"][low:high][rows - low]
-    mask = handle["mask"][low:high][rows - low]
-    persons, joints_per_person = joints.shape[1], joints.shape[2]
+    block, block_mask = dataset.rows(low, high)
+    joints, mask = block[rows - low], block_mask[rows - low]
+    persons, joints_per_person, channels = joints.shape[1:]
     return (
-        joints.reshape(len(indices), frames, persons, joints_per_person, 3),
+        joints.reshape(len(indices), frames, persons, joints_per_person, channels),
         mask.reshape(len(indices), frames, persons, joints_per_person),
     )
 
 
-def _zero_absent_persons(path: Path, sample_ids: np.ndarray, joints: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """joints: (N, T, M, V, 3) -> same, absent persons zeroed; any other gap is a DataError."""
+def _zero_absent_persons(path: Path, sample_ids: np.ndarray, joints: np.ndarray, mask: np.ndarray,
+                         *, partial: bool = False) -> np.ndarray:
+    """joints: (N, T, M, V, 3) -> same, absent persons zeroed; any other gap is a DataError, unless
+    ``partial`` (a partial dataset), where every missing joint is zeroed."""
     finite = np.isfinite(joints).all(axis=-1)
     present = mask & finite
     absent_person = ~present.any(axis=(1, 3))  # (N, M)
@@ -134,6 +146,8 @@ def _zero_absent_persons(path: Path, sample_ids: np.ndarray, joints: np.ndarray,
         sample = sample_ids[int(np.flatnonzero(absent_person[:, 0])[0])]
         raise DataError(f"{path}: sample '{sample}': person 0 has no observed joint in any frame")
     gaps = ~present & ~absent_person[:, None, :, None]
+    if partial:
+        return np.where(present[..., None], joints, np.float32(0.0)).astype(np.float32)
     if gaps.any():
         n, t, m, v = (int(i) for i in np.argwhere(gaps)[0])
         what = "NaN coordinates" if not finite[n, t, m, v] else "mask False"
@@ -144,8 +158,20 @@ def _zero_absent_persons(path: Path, sample_ids: np.ndarray, joints: np.ndarray,
     return np.where(absent_person[:, None, :, None, None], np.float32(0.0), joints).astype(np.float32)
 
 
-def load_subset(dataset: Dataset, split: str, subset: str, stream: str = "joint") -> ArraySubset:
-    """The samples that ``split`` assigns to ``subset``, as dense model input in ``stream``."""
+def is_partial(info: DatasetInfo) -> bool:
+    """Whether the dataset was built keeping incomplete frames (``preprocess.partial``)."""
+    return bool((info.preprocess or {}).get("partial", False))
+
+
+def with_validity(x: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """x: (..., C), observed: (...) bool -> (..., C + 1), the mask as a last 0/1 channel."""
+    return np.concatenate([x, observed[..., None].astype(x.dtype)], axis=-1)
+
+
+def load_subset(dataset: Dataset, split: str, subset: str, stream: str = "joint", *,
+                validity_channel: bool = False) -> ArraySubset:
+    """The samples that ``split`` assigns to ``subset``, as dense model input in ``stream``
+    (with the validity mask as a last channel when ``validity_channel``)."""
     if stream not in INPUT_STREAMS:
         raise DataError(f"{dataset.path}: unknown input stream '{stream}'; streams are: {', '.join(INPUT_STREAMS)}")
     indices = dataset.split_indices(split, subset)
@@ -166,19 +192,24 @@ def load_subset(dataset: Dataset, split: str, subset: str, stream: str = "joint"
         )
     sample_ids = dataset.sample_ids[indices]
     joints, mask = _dense_joints(dataset, indices, frames)
-    joints = _zero_absent_persons(dataset.path, sample_ids, joints, mask)
+    joints = _zero_absent_persons(dataset.path, sample_ids, joints, mask, partial=is_partial(dataset.info))
     x = np.ascontiguousarray(joints.transpose(0, 2, 1, 3, 4))  # (N, T, M, V, C) -> (N, M, T, V, C)
+    observed = mask.transpose(0, 2, 1, 3)
     if stream != "joint":
-        # After the checks a present person is complete, so only absent persons are unobserved: zero.
-        x, _ = input_stream(x, get_layout(dataset.info.layout), stream, mask.transpose(0, 2, 1, 3), fill=0.0)
-    return ArraySubset(name=subset, x=x, labels=labels.astype(np.int32), sample_ids=sample_ids)
+        # Absent persons (and a partial dataset's missing joints) are unobserved: zero in every stream.
+        x, observed = input_stream(x, get_layout(dataset.info.layout), stream, observed, fill=0.0)
+    if validity_channel:
+        x = with_validity(x, observed)
+    return ArraySubset(name=subset, x=x, labels=labels.astype(np.int32), sample_ids=sample_ids, mask=observed)
 
 
 def load_training_data(config: DataConfig) -> tuple[DatasetInfo, ArraySubset, ArraySubset]:
     """(info, train, val) for ``config``; every problem with the file is raised here, before training."""
     with open_dataset(config.path) as dataset:
-        train = load_subset(dataset, config.split, config.train_subset, config.stream)
-        val = load_subset(dataset, config.split, config.val_subset, config.stream)
+        train = load_subset(dataset, config.split, config.train_subset, config.stream,
+                            validity_channel=config.validity_channel)
+        val = load_subset(dataset, config.split, config.val_subset, config.stream,
+                          validity_channel=config.validity_channel)
         info = dataset.info
     if train.x.shape[2] != val.x.shape[2]:
         raise DataError(f"{config.path}: train T={train.x.shape[2]} but val T={val.x.shape[2]}: {BUILD_HINT}")

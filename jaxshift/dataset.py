@@ -8,10 +8,16 @@ File attributes
     ``num_persons``  M, the person axis of every sample
     ``class_names``  JSON list of class names; ``label`` indexes it
     ``source``       free text: where the data came from (reader, path, generator and seed)
+    ``channels``     what the last axis C of ``joints`` holds (``CHANNELS``): "xyz" (3D, metres; the
+                     default, and what a file without the attribute holds), "xy" (2D image coordinates)
+                     or "xy_score" (2D plus the detector's confidence as the third channel). One file
+                     holds one kind: the writer refuses to mix them.
 
 Ragged per-frame datasets, all samples concatenated along the first axis
-    ``joints``       (sum T, M, V, 3) float32, metres; NaN where the joint is missing
+    ``joints``       (sum T, M, V, C) float32 (C = 3 for xyz / xy_score, 2 for xy); NaN where missing
     ``mask``         (sum T, M, V) bool, True where the joint was observed
+    ``filled``       optional (sum T, M, V) bool, True where gap filling inferred the value; a file
+                     without it (written before gap filling, or with nothing filled) reads as all False
     ``frame_time``   (sum T,) float64, the frame's timestamp in seconds, or its index when unknown
     ``offsets``      (N + 1,) int64; sample i owns rows offsets[i]:offsets[i+1]
 
@@ -24,7 +30,8 @@ Per-sample datasets, shape (N,)
 Named splits, group ``splits/``
     ``splits/<name>``  (N,) str per sample, e.g. "train" / "val" / "test" / "" (unused by that split)
 
-A missing joint is never a coordinate at the origin: it is NaN with ``mask`` False.
+A missing joint is never a coordinate at the origin: it is NaN with ``mask`` False. A finite value
+beyond float32's range is an error (``CoordinateOverflow``), never "missing".
 """
 
 from __future__ import annotations
@@ -42,6 +49,10 @@ from jaxshift.skeleton import get_layout
 
 SCHEMA = "jaxshift-skeleton/1"
 META_FIELDS: tuple[str, ...] = ("subject", "camera", "setup", "replication")
+# channels name -> the meaning of each entry of the last axis of ``joints``.
+CHANNELS: dict[str, tuple[str, ...]] = {"xyz": ("x", "y", "z"), "xy": ("x", "y"), "xy_score": ("x", "y", "score")}
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+BEYOND_FLOAT32 = f"beyond float32 (largest {FLOAT32_MAX:.6g}), the precision the dataset stores; expected a real coordinate"
 _STR = h5py.string_dtype(encoding="utf-8")
 
 
@@ -49,13 +60,44 @@ class DatasetError(ValueError):
     """A dataset file or sequence that does not follow the schema; the message names the file and sample."""
 
 
+class CoordinateOverflow(DatasetError):
+    """An observed coordinate that is finite but becomes infinite as float32 (it would otherwise pass for
+    "missing"); frame, person, joint, channel index it in the (T, M, V, C) input."""
+
+    def __init__(self, sample_id: str, frame: int, person: int, joint: int, channel: str, value: float) -> None:
+        self.sample_id, self.frame, self.person, self.joint = sample_id, frame, person, joint
+        self.channel, self.value = channel, value
+        super().__init__(f"sample '{sample_id}': frame {frame} (0-based), person {person}, joint {joint}: "
+                         f"{channel} = {value:.6g} is {BEYOND_FLOAT32}")
+
+    def __reduce__(self) -> tuple[type, tuple[Any, ...]]:
+        return (type(self), (self.sample_id, self.frame, self.person, self.joint, self.channel, self.value))
+
+
+def overflows_float32(values: np.ndarray) -> np.ndarray:
+    """Which of ``values`` (any shape) are finite but become infinite as float32."""
+    values = np.asarray(values, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        return np.isfinite(values) & ~np.isfinite(values.astype(np.float32))
+
+
+def check_channels(channels: str, where: str) -> tuple[str, ...]:
+    """The channel names of ``channels``; an unknown name is a DatasetError naming ``where``."""
+    if channels not in CHANNELS:
+        raise DatasetError(f"{where}: channels is {channels!r}; expected one of {', '.join(CHANNELS)}")
+    return CHANNELS[channels]
+
+
 @dataclass(frozen=True)
 class Sequence:
     """One recorded sample.
 
-    joints: (T, M, V, 3) float32, NaN where ``mask`` is False.
+    joints: (T, M, V, C) float32, NaN where ``mask`` is False; C and its meaning from ``channels``.
     mask: (T, M, V) bool, True where observed.
     frame_time: (T,) float64 seconds (or frame indices when the source gives no time).
+    channels: a name of ``CHANNELS`` ("xyz", "xy" or "xy_score").
+    filled: (T, M, V) bool, True where a value was inferred by gap filling (``jaxshift.gaps``), not
+        measured; None when nothing was filled.
     """
 
     sample_id: str
@@ -68,19 +110,30 @@ class Sequence:
     setup: int = -1
     replication: int = -1
     source_file: str = ""
+    channels: str = "xyz"
+    filled: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         where = f"sample '{self.sample_id}'"
-        if self.joints.ndim != 4 or self.joints.shape[-1] != 3:
-            raise DatasetError(f"{where}: joints must be (T, M, V, 3), got {self.joints.shape}")
+        width = len(check_channels(self.channels, where))
+        if self.joints.ndim != 4 or self.joints.shape[-1] != width:
+            raise DatasetError(f"{where}: joints must be (T, M, V, {width}) for channels '{self.channels}', "
+                               f"got {self.joints.shape}")
         if self.mask.shape != self.joints.shape[:3]:
             raise DatasetError(f"{where}: mask must be {self.joints.shape[:3]}, got {self.mask.shape}")
         if self.frame_time.shape != (self.joints.shape[0],):
             raise DatasetError(f"{where}: frame_time must be ({self.joints.shape[0]},), got {self.frame_time.shape}")
+        if self.filled is not None and self.filled.shape != self.mask.shape:
+            raise DatasetError(f"{where}: filled must be {self.mask.shape} like mask, got {self.filled.shape}")
 
     @property
     def num_frames(self) -> int:
         return int(self.joints.shape[0])
+
+    @property
+    def filled_mask(self) -> np.ndarray:
+        """(T, M, V) bool ``filled``, all False when nothing was filled (``filled`` None)."""
+        return np.zeros(self.mask.shape, bool) if self.filled is None else self.filled
 
     @property
     def meta(self) -> dict[str, int | str]:
@@ -95,8 +148,25 @@ def make_sequence(
     **meta: int | str,
 ) -> Sequence:
     """Build a Sequence, deriving the mask from non-finite joints when none is given and putting NaN
-    wherever the mask is False, so that a missing joint can never pass for a real coordinate."""
-    joints = np.asarray(joints, dtype=np.float32)
+    wherever the mask is False, so that a missing joint can never pass for a real coordinate.
+
+    joints: (T, M, V, C), any float dtype; NaN (or mask False) means missing. An observed value that is
+    finite but beyond float32 is a ``CoordinateOverflow`` naming sample, frame, person and joint: it
+    would otherwise become infinite, i.e. "missing", without anyone being told.
+    meta: label, subject, camera, setup, replication, source_file, channels (default "xyz").
+    """
+    values = np.asarray(joints)
+    if values.dtype != np.float32:
+        overflow = overflows_float32(values)
+        if mask is not None and overflow.ndim == 4:
+            overflow &= np.asarray(mask, dtype=bool)[..., None]
+        if overflow.any():
+            frame, person, joint, channel = (int(i) for i in np.argwhere(overflow)[0])
+            names = CHANNELS.get(str(meta.get("channels", "xyz")), ())
+            name = names[channel] if channel < len(names) else f"channel {channel}"
+            raise CoordinateOverflow(sample_id, frame, person, joint, name, float(values[frame, person, joint, channel]))
+    with np.errstate(over="ignore"):  # what overflows here is masked out, so it becomes NaN below
+        joints = values.astype(np.float32)
     finite = np.all(np.isfinite(joints), axis=-1)
     mask = finite if mask is None else np.asarray(mask, dtype=bool) & finite
     joints = np.where(mask[..., None], joints, np.float32(np.nan)).astype(np.float32)
@@ -108,13 +178,20 @@ def make_sequence(
 @dataclass(frozen=True)
 class DatasetInfo:
     """preprocess: the ``jaxshift.preprocess.PreprocessConfig`` fields the samples were made with
-    (attribute ``preprocess``, JSON; written by data_tools.build), None for raw or older files."""
+    (attribute ``preprocess``, JSON; written by data_tools.build), None for raw or older files.
+    channels: what every sample's last axis holds (``CHANNELS``)."""
 
     layout: str
     num_persons: int
     class_names: tuple[str, ...]
     source: str = ""
     preprocess: dict[str, Any] | None = None
+    channels: str = "xyz"
+
+    @property
+    def num_channels(self) -> int:
+        """C, the length of the last axis of ``joints``."""
+        return len(CHANNELS[self.channels])
 
 
 def write_dataset(
@@ -129,12 +206,18 @@ def write_dataset(
     """
     path = Path(path)
     layout = get_layout(info.layout)
+    check_channels(info.channels, str(path))
     sequences = list(sequences)
     ids = [sequence.sample_id for sequence in sequences]
     if len(set(ids)) != len(ids):
         duplicates = sorted({sample_id for sample_id in ids if ids.count(sample_id) > 1})
         raise DatasetError(f"{path}: duplicate sample ids {duplicates[:5]}")
     for sequence in sequences:
+        if sequence.channels != info.channels:
+            raise DatasetError(
+                f"{path}: sample '{sequence.sample_id}' holds channels '{sequence.channels}' but the dataset "
+                f"holds '{info.channels}'; one file holds one kind (build 2D and 3D into separate files)"
+            )
         _, persons, joints, _ = sequence.joints.shape
         if persons != info.num_persons or joints != layout.num_joints:
             raise DatasetError(
@@ -155,9 +238,10 @@ def write_dataset(
         handle.attrs["num_persons"] = info.num_persons
         handle.attrs["class_names"] = json.dumps(list(info.class_names))
         handle.attrs["source"] = info.source
+        handle.attrs["channels"] = info.channels
         if info.preprocess is not None:
             handle.attrs["preprocess"] = json.dumps(info.preprocess)
-        empty = np.zeros((0,) + shape_tail + (3,), np.float32)
+        empty = np.zeros((0,) + shape_tail + (info.num_channels,), np.float32)
 
         def put(where: h5py.Group, name: str, data: object, dtype: object = None) -> None:
             # No modification times in the object headers: the same data gives the same bytes.
@@ -167,6 +251,9 @@ def write_dataset(
         put(handle, "mask", np.concatenate([s.mask for s in sequences]) if sequences else empty[..., 0].astype(bool))
         put(handle, "frame_time", np.concatenate([s.frame_time for s in sequences]) if sequences else np.zeros(0))
         put(handle, "offsets", offsets)
+        if any(s.filled is not None for s in sequences):
+            put(handle, "filled", np.concatenate([np.zeros(s.mask.shape, bool) if s.filled is None else s.filled.astype(bool)
+                                                  for s in sequences]))
         put(handle, "sample_id", ids, _STR)
         put(handle, "label", np.array([s.label for s in sequences], dtype=np.int64))
         for name in META_FIELDS:
@@ -220,18 +307,27 @@ class Dataset:
             self._handle = h5py.File(self.path, "r")
         return self._handle
 
+    def rows(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """The concatenated frame rows ``start:stop`` of every sample: joints (R, M, V, C), mask (R, M, V)."""
+        handle = self._file()
+        return handle["joints"][start:stop], handle["mask"][start:stop]
+
     def sequence(self, index: int) -> Sequence:
         """Sample ``index`` as a Sequence (reads only its rows)."""
         start, stop = int(self.offsets[index]), int(self.offsets[index + 1])
+        joints, mask = self.rows(start, stop)
         handle = self._file()
         return Sequence(
             sample_id=str(self.sample_ids[index]),
-            joints=handle["joints"][start:stop],
-            mask=handle["mask"][start:stop],
-            frame_time=handle["frame_time"][start:stop],
+            joints=joints,
+            mask=mask,
+            frame_time=self._file()["frame_time"][start:stop],
             label=int(self.labels[index]),
             **{name: int(self.meta[name][index]) for name in META_FIELDS},
             source_file=str(self.meta["source_file"][index]),
+            channels=self.info.channels,
+            # Files written before gap filling (or without any filled value) hold no ``filled``: None.
+            filled=handle["filled"][start:stop] if "filled" in handle else None,
         )
 
     def __iter__(self) -> Iterator[Sequence]:
@@ -270,8 +366,18 @@ def open_dataset(path: str | Path) -> Dataset:
         class_names=tuple(json.loads(handle.attrs["class_names"])),
         source=str(handle.attrs.get("source", "")),
         preprocess=json.loads(handle.attrs["preprocess"]) if "preprocess" in handle.attrs else None,
+        channels=str(handle.attrs.get("channels", "xyz")),
     )
     get_layout(info.layout)
+    try:
+        width = len(check_channels(info.channels, str(path)))
+    except DatasetError:
+        handle.close()
+        raise
+    if handle["joints"].ndim != 4 or handle["joints"].shape[-1] != width:
+        shape = handle["joints"].shape
+        handle.close()
+        raise DatasetError(f"{path}: joints have shape {shape}; channels '{info.channels}' needs C={width}")
     decode = np.vectorize(lambda value: value.decode() if isinstance(value, bytes) else str(value), otypes=[object])
     sample_ids = decode(handle["sample_id"][()]).astype(str) if len(handle["sample_id"]) else np.array([], str)
     meta = {name: handle[name][()] for name in META_FIELDS}

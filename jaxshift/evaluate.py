@@ -430,6 +430,7 @@ def score_checkpoint(
     loaded = checkpoint.load(checkpoint_path)
     model_config = checkpoint.model_config(loaded)
     trained_on = checkpoint_stream(loaded.meta)
+    validity = checkpoint_validity_channel(loaded.meta)
     if stream is not None and stream != trained_on:
         raise ScoresError(
             f"{checkpoint_path}: the network was trained on the '{trained_on}' input stream and cannot score "
@@ -441,9 +442,9 @@ def score_checkpoint(
         if split is None:
             # The loader selects by split; every sample is the subset "all" of a split made here.
             everything = dataclasses.replace(dataset, splits={"all": np.full(len(dataset), "all")})
-            arrays = load_subset(everything, "all", "all", trained_on)
+            arrays = load_subset(everything, "all", "all", trained_on, validity_channel=validity)
         else:
-            arrays = load_subset(dataset, split, subset, trained_on)
+            arrays = load_subset(dataset, split, subset, trained_on, validity_channel=validity)
     return score_arrays(
         model_config, loaded.params, loaded.state, arrays.x, arrays.labels, arrays.sample_ids, info.class_names,
         batch_size=batch_size, name=name if name is not None else checkpoint_path.parent.name or checkpoint_path.stem,
@@ -459,6 +460,12 @@ def checkpoint_stream(meta: dict) -> str:
     if stream not in INPUT_STREAMS:
         raise ScoresError(f"checkpoint meta names input stream {stream!r}; known streams: {', '.join(INPUT_STREAMS)}")
     return str(stream)
+
+
+def checkpoint_validity_channel(meta: dict) -> bool:
+    """Whether a checkpoint's network was fed the validity mask as a last channel
+    (``data.validity_channel`` of its training config; off for checkpoints that record none)."""
+    return bool(meta.get("train_config", {}).get("data", {}).get("validity_channel", False))
 
 
 def _check_checkpoint_matches(meta: dict, model_config: Any, info: Any, checkpoint_path: Path, dataset_path: Path) -> None:

@@ -17,7 +17,8 @@ joint group by :func:`preprocess`, which chains the steps in this order:
    the body frame exactly (neck at the origin, pelvis on -z, shoulders in the x-z plane).
 4. :func:`to_body_frame` (thesis Section 6.4.1) or :func:`ntu_pre_normalize` (the original
    Shift-GCN's), with axes computed from the whole-layout joints, i.e. before the group is cut out,
-   so the hands keep their orientation relative to the body.
+   so the hands keep their orientation relative to the body. 2D sequences (channels ``xy`` /
+   ``xy_score``) take the body frame's 2D counterpart, :func:`to_image_body_frame`.
 5. :func:`select_group`: the group's joints, as a sequence of the group's own layout.
 
 The bone and motion streams of the original Shift-GCN are not preprocessing steps: they are
@@ -33,7 +34,8 @@ from typing import Literal
 
 import numpy as np
 
-from jaxshift.dataset import Sequence
+from jaxshift.dataset import Sequence, make_sequence
+from jaxshift.gaps import GapConfig, fill_gaps
 from jaxshift.skeleton import Layout, get_layout
 
 # Below this length (metres) a body axis has no direction: the frame cannot define a body frame.
@@ -77,6 +79,10 @@ class PreprocessConfig:
     resample_over: interpolate over ``frame_time`` (gaps left by dropped frames keep their length)
         or over the kept frames' ``index`` (gaps collapse).
     min_person_share: see :func:`main_persons` (only matters for M > 1).
+    gaps: gap filling (:mod:`jaxshift.gaps`), applied first; off by default.
+    partial: keep frames whose group is incomplete (see :func:`partial_frames`): missing joints
+        stay missing (NaN, mask False) in the sample, and the training loader feeds them as zeros.
+        Off by default (the thesis's complete-frame rule).
     """
 
     num_frames: int = 32
@@ -85,6 +91,8 @@ class PreprocessConfig:
     reference: Literal["per_frame", "first_frame"] = "per_frame"
     resample_over: Literal["time", "index"] = "time"
     min_person_share: float = 0.5
+    gaps: GapConfig = GapConfig()
+    partial: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_person_share <= 1.0:
@@ -318,8 +326,10 @@ def to_body_frame(
     origin: the joint (index in ``layout``) put at the origin, default the neck; use
     :func:`group_origin` for hand groups (hand root, rotated by the same body axes).
     reference="per_frame": origin and axes of each frame; "first_frame": those of frame 0 for all.
-    Missing joints stay NaN.
+    Missing joints stay NaN. A 2D sequence (channels xy / xy_score) goes to :func:`to_image_body_frame`.
     """
+    if sequence.channels != "xyz":
+        return to_image_body_frame(sequence, layout, origin=origin, reference=reference)
     where = f"sample '{sequence.sample_id}'"
     if layout.body_frame is None:
         raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
@@ -342,10 +352,106 @@ def to_body_frame(
     return dataclasses.replace(sequence, joints=local.astype(np.float32))
 
 
+# ---------------------------------------------------------------------------- 2D (image) body frame
+
+
+def image_body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> tuple[np.ndarray, np.ndarray]:
+    """The 2D counterpart of :func:`body_axes`, per frame from person 0.
+
+    joints: (T, M, V, C >= 2) in ``layout``, image coordinates in the first two channels. Returns
+    rotations (T, 2, 2) whose ROWS are the axes in image coordinates, y = unit pelvis -> neck and
+    x = y turned a quarter turn clockwise in the (x, y) plane, so ``R @ (p - origin)`` puts the spine on
+    +y with a proper rotation (no mirroring); and the spine lengths (T,) |neck - pelvis|.
+    """
+    body = layout.body_frame
+    if body is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    person = joints[:, 0, :, :2].astype(np.float64)
+    spine = person[:, body.neck] - person[:, body.pelvis]
+    length = np.linalg.norm(spine, axis=-1)
+    bad = ~np.isfinite(length) | (length < _DEGENERATE)
+    if bad.any():
+        frame = int(np.flatnonzero(bad)[0])
+        raise PreprocessError(
+            f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the 2D body y axis is undefined"
+        )
+    y = spine / length[:, None]
+    x = np.stack([y[:, 1], -y[:, 0]], axis=-1)
+    return np.stack([x, y], axis=1), length
+
+
+def to_image_body_frame(
+    sequence: Sequence,
+    layout: Layout,
+    *,
+    origin: int | None = None,
+    reference: Literal["per_frame", "first_frame"] = "per_frame",
+) -> Sequence:
+    """The body frame of a 2D sequence (channels ``xy`` or ``xy_score``): x, y of every joint of every
+    person, relative to person 0's ``origin`` joint (default the neck), turned by the image-plane rotation
+    of :func:`image_body_axes` that puts person 0's pelvis -> neck on +y, and divided by that
+    pelvis-neck length. A third (score) channel passes through untouched.
+
+    Why: 2D keypoints have no depth to take a 3D body frame from, and their units are pixels, so the
+    position in the image, the camera's roll and the person's distance (size in pixels) would all be
+    learned as if they were the action. Origin, rotation and scale remove exactly those three and keep
+    the rest of the image-plane geometry (handedness included: a rotation, never a mirror; for an
+    upright person facing the camera x then points to the person's right, as in the 3D body frame).
+    reference: per frame, or frame 0's origin, rotation and scale for every frame (global motion kept).
+    """
+    where = f"sample '{sequence.sample_id}'"
+    if sequence.num_frames == 0:
+        raise PreprocessError(f"{where}: empty sequence")
+    if layout.body_frame is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    origin = layout.body_frame.neck if origin is None else origin
+    if reference not in ("per_frame", "first_frame"):
+        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
+    frames = sequence.joints if reference == "per_frame" else sequence.joints[:1]
+    rotation, length = image_body_axes(frames, layout, where=where)
+    centre = frames[:, 0, origin, :2].astype(np.float64)
+    if not np.all(np.isfinite(centre)):
+        frame = int(np.flatnonzero(~np.all(np.isfinite(centre), axis=-1))[0])
+        raise PreprocessError(f"{where}: frame {frame}: origin joint '{layout.joint_names[origin]}' is missing")
+    if reference == "first_frame":
+        count = sequence.num_frames
+        rotation, length, centre = (np.repeat(value, count, axis=0) for value in (rotation, length, centre))
+    xy = sequence.joints[..., :2].astype(np.float64) - centre[:, None, None, :]
+    local = np.einsum("tij,tmvj->tmvi", rotation, xy) / length[:, None, None, None]
+    joints = np.concatenate([local, sequence.joints[..., 2:].astype(np.float64)], axis=-1)
+    return dataclasses.replace(sequence, joints=joints.astype(np.float32))
+
+
+def project_to_image(
+    sequence: Sequence, intrinsics: tuple[float, float, float, float], *, y_up: bool = True
+) -> Sequence:
+    """3D camera-space joints (channels ``xyz``, metres, z > 0 in front of the camera) -> the pixels a
+    pinhole camera with ``intrinsics`` (cx, cy, fx, fy) sees: u = cx + fx x / z, v = cy -+ fy y / z
+    (minus when the source's y points up, as Kinect camera space does, since image rows grow down).
+    The result has channels ``xy``; a missing joint stays missing, an observed one with z <= 0 is an error.
+    """
+    where = f"sample '{sequence.sample_id}'"
+    if sequence.channels != "xyz":
+        raise PreprocessError(f"{where}: projection needs 3D joints (channels xyz), got channels '{sequence.channels}'")
+    cx, cy, fx, fy = (float(value) for value in intrinsics)
+    joints = sequence.joints.astype(np.float64)
+    z = joints[..., 2]
+    behind = sequence.mask & ~(z > 0)
+    if behind.any():
+        frame, person, joint = (int(i) for i in np.argwhere(behind)[0])
+        raise PreprocessError(f"{where}: frame {frame}: person {person} joint {joint} has z = {z[frame, person, joint]:.3g}; "
+                              "a pinhole projection needs z > 0 (in front of the camera)")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = cx + fx * joints[..., 0] / z
+        v = cy + (-fy if y_up else fy) * joints[..., 1] / z
+    pixels = np.where(sequence.mask[..., None], np.stack([u, v], axis=-1), np.nan)
+    return dataclasses.replace(sequence, joints=pixels.astype(np.float32), channels="xy")
+
+
 # ------------------------------------------------------------------------ NTU pre-normalisation
 
 
-def _rotation_onto(vector: np.ndarray, target: np.ndarray) -> np.ndarray:
+def rotation_onto(vector: np.ndarray, target: np.ndarray) -> np.ndarray:
     """The original's rotation_matrix(cross(v, t), angle(v, t)): turns ``vector`` onto ``target``
     about their common normal (identity when they are already parallel, as there)."""
     axis = np.cross(vector, target)
@@ -435,7 +541,7 @@ def ntu_pre_normalize(
                 f"{where}: frame 0: joints '{layout.joint_names[start]}' and '{layout.joint_names[stop]}' "
                 "of person 0 must be observed to align the axes"
             )
-        rotation = _rotation_onto(joints[0, 0, stop] - joints[0, 0, start], target)
+        rotation = rotation_onto(joints[0, 0, stop] - joints[0, 0, start], target)
         joints = np.einsum("ij,tmvj->tmvi", rotation, joints)
     joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
     return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
@@ -444,13 +550,18 @@ def ntu_pre_normalize(
 # --------------------------------------------------------------------------------------- pipeline
 
 
-def reference_joints(layout: Layout, normalize: str) -> tuple[int, ...]:
-    """The joints of person 0 that normalisation ``normalize`` needs in every kept frame."""
+def reference_joints(layout: Layout, normalize: str, channels: str = "xyz") -> tuple[int, ...]:
+    """The joints of person 0 that normalisation ``normalize`` needs in every kept frame (for 2D
+    ``channels`` the body frame needs only neck and pelvis; the NTU one is 3D only)."""
     if normalize == "body_frame":
         body = layout.body_frame
         if body is None:
             raise PreprocessError(f"layout '{layout.name}' defines no body frame; use normalize: none or ntu")
+        if channels != "xyz":
+            return (body.neck, body.pelvis)
         return (body.neck, body.pelvis, body.left_shoulder, body.right_shoulder)
+    if normalize == "ntu" and channels != "xyz":
+        raise PreprocessError(f"normalize: ntu rotates 3D joints; channels '{channels}' are 2D: use body_frame or none")
     if normalize == "ntu":
         missing = [n for n in ("spine_base", "spine_mid", "left_shoulder", "right_shoulder") if n not in layout.joint_names]
         if missing:
@@ -464,10 +575,30 @@ def reference_joints(layout: Layout, normalize: str) -> tuple[int, ...]:
 def usable_frames(sequence: Sequence, layout: Layout, group: str, normalize: str = "body_frame") -> np.ndarray:
     """(T,) bool: the group is complete and person 0's normalisation joints are observed."""
     complete = complete_frames(sequence.mask, group_indices(layout, group))
-    needed = list(reference_joints(layout, normalize))
+    needed = list(reference_joints(layout, normalize, sequence.channels))
     if needed:
         complete &= sequence.mask[:, 0, needed].all(axis=-1)
     return complete
+
+
+def partial_frames(sequence: Sequence, layout: Layout, group: str, normalize: str = "body_frame") -> np.ndarray:
+    """(T,) bool: frames that can be normalised and hold some of the group: person 0's normalisation
+    joints and, for the body frame, the group's origin joint are observed (the rule of
+    ``PreprocessConfig.partial``; a frame lacking them has no coordinate frame to put the group in)."""
+    needed = list(reference_joints(layout, normalize))
+    if normalize == "body_frame":
+        needed.append(group_origin(layout, group))
+    group_seen = sequence.mask[:, 0, list(group_indices(layout, group))].any(axis=-1)
+    return group_seen & sequence.mask[:, 0, needed].all(axis=-1) if needed else group_seen
+
+
+def _carry_filled(filled: np.ndarray, sequence: Sequence, usable: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """The filled flags (T, M, V) taken through the frame selection and resampling of :func:`preprocess`:
+    an output value is filled when an input it is interpolated from (with weight) was."""
+    # resample keeps a value observed only where both neighbours are: resampling "not filled"
+    # gives "filled" where either neighbour was.
+    carrier = make_sequence(sequence.sample_id, np.zeros(filled.shape + (3,), np.float32), ~filled, sequence.frame_time)
+    return ~resample(keep_frames(carrier, usable), config.num_frames, over=config.resample_over).mask
 
 
 def preprocess(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig = PreprocessConfig()) -> Sequence:
@@ -486,17 +617,30 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
             f"{where}: frame {frame}: person {person} joint '{layout.joint_names[joint]}' is marked observed "
             "but its coordinates are not finite"
         )
+    # Filled flags travel beside the steps (which change T), not inside the sequence.
+    filled = sequence.filled if sequence.filled is not None and sequence.filled.any() else None
+    sequence = dataclasses.replace(sequence, filled=None)
+    if config.gaps.enabled:
+        try:
+            sequence, gap_filled = fill_gaps(sequence, layout, config.gaps)
+        except ValueError as error:
+            raise PreprocessError(str(error)) from None
+        filled = gap_filled if filled is None else filled | gap_filled
     if sequence.joints.shape[1] > 1:
         keep = main_persons(sequence.mask, group_indices(layout, group), config.min_person_share)
         if not np.array_equal(keep, present_persons(sequence.mask)):
             sequence = drop_persons(sequence, keep)
-    usable = usable_frames(sequence, layout, group, config.normalize)
+    if config.partial:
+        usable = partial_frames(sequence, layout, group, config.normalize)
+    else:
+        usable = usable_frames(sequence, layout, group, config.normalize)
     count = int(usable.sum())
     if count < config.min_complete_frames:
+        what = "show part of the" if config.partial else "have a complete"
         raise InvalidSequence(
-            f"{where}: {count} of {sequence.num_frames} frames have a complete '{group}' group "
+            f"{where}: {count} of {sequence.num_frames} frames {what} '{group}' group "
             f"(need >= {config.min_complete_frames})",
-            reason=f"fewer than {config.min_complete_frames} complete frames",
+            reason=f"fewer than {config.min_complete_frames} {'usable' if config.partial else 'complete'} frames",
         )
     kept = keep_frames(sequence, usable)
     kept = resample(kept, config.num_frames, over=config.resample_over)
@@ -505,7 +649,14 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
     elif config.normalize == "ntu":
         kept = ntu_pre_normalize(kept, layout)
     sample = select_group(kept, layout, group)
+    if filled is not None:
+        carried = _carry_filled(filled, sequence, usable, config)[:, :, list(group_indices(layout, group))]
+        sample = dataclasses.replace(sample, filled=carried & sample.mask)
     present = present_persons(sample.mask)
+    if config.partial:
+        if not np.isfinite(sample.joints[sample.mask]).all():
+            raise PreprocessError(f"{where}: group '{group}' has an observed joint without coordinates after preprocessing")
+        return sample
     if not sample.mask[:, present].all() or not np.isfinite(sample.joints[:, present]).all():
         raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
     return sample
