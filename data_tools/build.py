@@ -9,6 +9,7 @@
     output: data/hrc_{group}.h5   # {group} is replaced by each group name
     groups: [wholebody, body, hands, left_hand, right_hand]
     preprocess: {num_frames: 32, min_complete_frames: 3, normalize: body_frame}
+    # project: {intrinsics: [319.5, 239.5, 525.0, 525.0], y_up: true}  # 3D source -> 2D pixels (channels xy)
     splits:
       subjects: {kind: leave_subjects_out}
     exclude_classes: []        # e.g. [A051, ..., A060] for the 50 single-person NTU classes
@@ -44,6 +45,7 @@ from jaxshift.preprocess import (
     PreprocessError,
     group_layout,
     preprocess,
+    project_to_image,
     reference_joints,
     select_group,
 )
@@ -80,6 +82,25 @@ class SourceConfig:
 
 
 @dataclass(frozen=True)
+class ProjectConfig:
+    """Turn a 3D source into 2D keypoints before preprocessing: the pixels a pinhole camera at the
+    source's camera would see (``jaxshift.preprocess.project_to_image``); the datasets get channels ``xy``.
+
+    intrinsics: (cx, cy, fx, fy) in pixels of that camera. y_up: the source's y axis points up (Kinect
+    camera space), so it is flipped into image rows, which grow downwards.
+    """
+
+    intrinsics: tuple[float, ...] = (319.5, 239.5, 525.0, 525.0)
+    y_up: bool = True
+
+    def __post_init__(self) -> None:
+        if len(self.intrinsics) != 4:
+            raise ValueError(f"project.intrinsics: expected (cx, cy, fx, fy), got {len(self.intrinsics)} values")
+        if not all(np.isfinite(self.intrinsics)) or self.intrinsics[2] <= 0 or self.intrinsics[3] <= 0:
+            raise ValueError(f"project.intrinsics: expected finite values with fx, fy > 0, got {list(self.intrinsics)}")
+
+
+@dataclass(frozen=True)
 class BuildConfig:
     """A build: one source, one output file per joint group.
 
@@ -92,6 +113,7 @@ class BuildConfig:
         variable T and missing joints kept, e.g. to run data_tools.stats on a reader source.
     keep_source_splits: also store the splits a source defines itself (e.g. PYSKL pickles).
     limit: read at most this many source sequences (quick trials).
+    project: project a 3D source to 2D pixels first (``ProjectConfig``); None keeps the source's channels.
     """
 
     source: SourceConfig
@@ -103,6 +125,7 @@ class BuildConfig:
     keep_source_splits: bool = True
     raw: bool = False
     limit: int | None = None
+    project: ProjectConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.groups:
@@ -229,7 +252,7 @@ def _open_source(config: SourceConfig) -> _Source:
         return _Source(dataset.info, stream(), len(dataset), [], [], dict(_stored_splits(dataset)))
     try:
         from data_tools.readers import get_reader
-        from data_tools.readers.common import OptionError
+        from data_tools.readers.common import OptionError, refuse_retired
     except ImportError as error:  # the readers package is a sibling module; say so instead of a traceback
         raise BuildError(f"source.format '{config.format}': data_tools.readers cannot be imported ({error})") from None
     try:
@@ -238,7 +261,10 @@ def _open_source(config: SourceConfig) -> _Source:
         raise BuildError(f"source.format: {error.args[0]}; or 'dataset' for a jaxshift dataset file") from None
     function = reader.resolve() if hasattr(reader, "resolve") else reader
     try:
+        refuse_retired(function, config.options)  # before the signature check: say the new spelling
         inspect.signature(function).bind(config.path, **config.options)
+    except OptionError as error:
+        raise _option_error(error, config.format) from None
     except TypeError as error:
         accepted = [
             name for name, parameter in list(inspect.signature(function).parameters.items())[1:]
@@ -250,9 +276,7 @@ def _open_source(config: SourceConfig) -> _Source:
     try:
         source = reader(config.path, **config.options)
     except OptionError as error:
-        raise BuildError(
-            f"source.options.{error.name}: got {error.value!r:.80}; expected {error.expected} (reader '{config.format}')"
-        ) from None
+        raise _option_error(error, config.format) from None
     return _Source(
         source.info,
         iter(source.sequences),
@@ -261,6 +285,11 @@ def _open_source(config: SourceConfig) -> _Source:
         getattr(source, "skipped", []),
         dict(getattr(source, "splits", {}) or {}),
     )
+
+
+def _option_error(error: Any, reader: str) -> BuildError:
+    """A reader's OptionError as the config field it came from (``source.options.depth.intrinsics``)."""
+    return BuildError(f"source.options.{error.name}: got {error.value!r:.80}; expected {error.expected} (reader '{reader}')")
 
 
 def _stored_splits(dataset: Any) -> Iterator[tuple[str, dict[str, str]]]:
@@ -287,9 +316,14 @@ def build_datasets(
             targets[group] = group_layout(layout, group)
         except KeyError as error:
             raise BuildError(f"groups: {error.args[0]}") from None
+    channels = source.info.channels
+    if config.project is not None:
+        if channels != "xyz":
+            raise BuildError(f"project: the source holds channels '{channels}'; only 3D joints (xyz) can be projected")
+        channels = "xy"
     if not config.raw:
         try:
-            reference_joints(layout, config.preprocess.normalize)
+            reference_joints(layout, config.preprocess.normalize, channels)
         except PreprocessError as error:
             raise BuildError(f"preprocess.normalize: {error}") from None
     class_names = source.info.class_names
@@ -366,6 +400,7 @@ def build_datasets(
                 f"upstream: {source.info.source}"
             ),
             preprocess=None if config.raw else to_dict(config.preprocess),
+            channels=channels,
         )
         write_dataset(group_result.path, group_samples, info, {name: list(values) for name, values in splits.items()})
     return result
@@ -373,9 +408,11 @@ def build_datasets(
 
 def _group_sample(sequence: Sequence, layout: Any, group: str, config: BuildConfig) -> Sequence | str:
     """The sample of ``group`` made from ``sequence``, or the reason it is dropped."""
-    if config.raw:
-        return select_group(sequence, layout, group)
     try:
+        if config.project is not None:
+            sequence = project_to_image(sequence, config.project.intrinsics, y_up=config.project.y_up)
+        if config.raw:
+            return select_group(sequence, layout, group)
         return preprocess(sequence, layout, group, config.preprocess)
     except InvalidSequence as error:
         return error.reason
@@ -394,14 +431,19 @@ def _shape_problem(sequence: Sequence, info: DatasetInfo, layout: Any) -> str:
         )
     if not -1 <= sequence.label < len(info.class_names):
         return f"{where}: label {sequence.label} outside 0..{len(info.class_names) - 1}"
+    if sequence.channels != info.channels:
+        return f"{where}: holds channels '{sequence.channels}'; the source declares '{info.channels}'"
     return ""
 
 
 def _describe(build_config: BuildConfig) -> str:
+    projected = ""
+    if build_config.project is not None:
+        projected = f"projected to 2D (pinhole {list(build_config.project.intrinsics)}, y_up={build_config.project.y_up}); "
     if build_config.raw:
-        return "raw (no preprocessing)"
+        return projected + "raw (no preprocessing)"
     config = build_config.preprocess
-    return (
+    return projected + (
         f"T={config.num_frames}, min_complete_frames={config.min_complete_frames}, "
         f"normalize={config.normalize}, reference={config.reference}, resample_over={config.resample_over}"
     )

@@ -16,8 +16,9 @@ dimensionally wrong; this is the correct form.)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal, Sequence as Seq
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Literal, Mapping, Sequence as Seq
 
 import numpy as np
 
@@ -87,6 +88,103 @@ class LiftSettings:
         for rule in rules:
             _check_rule(str(rule))
         return windows, rules
+
+
+class LiftOptionError(ValueError):
+    """A ``LiftOptions`` field with a value lifting cannot use; ``field`` names it ("" for the value as a
+    whole), ``expected`` completes "expected ..." (readers report it as the option ``depth.<field>``)."""
+
+    def __init__(self, field: str, value: Any, expected: str) -> None:
+        self.field = field
+        self.value = value
+        self.expected = expected
+        super().__init__(f"{field or 'depth'}: got {value!r:.80}; expected {expected}")
+
+    def __reduce__(self) -> tuple[type, tuple[str, Any, str]]:
+        return (type(self), (self.field, self.value, self.expected))
+
+
+# The flat reader options that ``LiftOptions`` replaced -> the field that now holds them.
+FLAT_OPTIONS: dict[str, str] = {
+    "intrinsics": "intrinsics",
+    "depth_scale": "scale",
+    "body_window": "body_window",
+    "hand_window": "hand_window",
+    "body_rule": "body_rule",
+    "hand_rule": "hand_rule",
+}
+NEW_SPELLING = "depth: {images: PATH, intrinsics: [cx, cy, fx, fy], scale: 0.001, body_window: 5, hand_window: 5, body_rule: median, hand_rule: min}"
+
+
+@dataclass(frozen=True)
+class LiftOptions:
+    """Everything a reader needs to lift 2D keypoints with depth: the reader option ``depth``
+    (YAML ``source.options.depth: {images: ..., intrinsics: ...}``).
+
+    images: a ``.npy`` (T, H, W) array, or a directory of per-frame (H, W) ``.npy`` files sorted by name;
+        a reader of several sequences looks for sequence X's images at ``images/X.npy`` or ``images/X/``.
+        Values are raw sensor units (0 = no measurement); times ``scale`` they are metres.
+    intrinsics: the colour camera's pinhole intrinsics (the depth images are registered to it).
+    body_window / hand_window: odd window sizes in pixels for the body joints / the hand joints.
+    body_rule / hand_rule: "median" or "min" (module docstring).
+    """
+
+    images: Path
+    intrinsics: Intrinsics
+    scale: float = 0.001
+    body_window: int = 5
+    hand_window: int = 5
+    body_rule: Rule = "median"
+    hand_rule: Rule = "min"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.images, Path):
+            raise LiftOptionError("images", self.images, "a path (a .npy file or a directory of depth images)")
+        if not isinstance(self.intrinsics, Intrinsics):
+            raise LiftOptionError("intrinsics", self.intrinsics, "Intrinsics (cx, cy, fx, fy)")
+        if isinstance(self.scale, bool) or not isinstance(self.scale, (int, float)) or not (np.isfinite(self.scale) and self.scale > 0):
+            raise LiftOptionError("scale", self.scale, "a finite number > 0 (sensor unit -> metres, 0.001 for millimetres)")
+        for name in ("body_window", "hand_window"):
+            size = getattr(self, name)
+            if isinstance(size, bool) or not isinstance(size, int) or size < 1 or size % 2 == 0:
+                raise LiftOptionError(name, size, "an odd number of pixels >= 1")
+        for name in ("body_rule", "hand_rule"):
+            if getattr(self, name) not in RULES:
+                raise LiftOptionError(name, getattr(self, name), "one of " + ", ".join(repr(rule) for rule in RULES))
+
+    @classmethod
+    def parse(cls, value: "LiftOptions | Mapping[str, Any]") -> "LiftOptions":
+        """From a LiftOptions or a mapping of its fields (YAML); ``images`` and ``intrinsics`` are required,
+        intrinsics as in ``Intrinsics.parse``. Any problem is a LiftOptionError naming the field."""
+        if isinstance(value, LiftOptions):
+            return value
+        if not isinstance(value, Mapping):
+            raise LiftOptionError("", value, f"a mapping {{images, intrinsics, ...}}; the flat spelling "
+                                  f"'depth: PATH' with 'intrinsics: ...' beside it is now '{NEW_SPELLING}'")
+        names = [item.name for item in fields(cls)]
+        unknown = sorted(set(value) - set(names))
+        if unknown:
+            hint = "; 'depth_scale' is now 'scale'" if "depth_scale" in unknown else ""
+            raise LiftOptionError(unknown[0], value[unknown[0]], f"nothing: there is no such field (fields: {', '.join(names)}){hint}")
+        for required in ("images", "intrinsics"):
+            if value.get(required) is None:
+                what = "the depth images (a .npy file or a directory)" if required == "images" else "the camera intrinsics (cx, cy, fx, fy)"
+                raise LiftOptionError(required, None, what)
+        images = value["images"]
+        if not isinstance(images, (str, Path)):
+            raise LiftOptionError("images", images, "a path (a .npy file or a directory of depth images)")
+        try:
+            camera = Intrinsics.parse(value["intrinsics"])
+        except (TypeError, ValueError) as error:
+            raise LiftOptionError("intrinsics", value["intrinsics"],
+                                  f"(cx, cy, fx, fy) or {{cx, cy, fx, fy}}, finite, fx and fy > 0 ({error})") from None
+        return cls(**{**value, "images": Path(images), "intrinsics": camera})
+
+    @property
+    def settings(self) -> LiftSettings:
+        """The per-group windows and rules: body joints take the body ones, the ``hands`` group the hand ones."""
+        return LiftSettings(depth_scale=float(self.scale), default_window=self.body_window, default_rule=self.body_rule,
+                            windows=(("hands", self.hand_window),), rules=(("hands", self.hand_rule),))
 
 
 def _group(layout_name: str, group: str) -> tuple[int, ...]:

@@ -34,17 +34,16 @@ import numpy as np
 from jaxshift.skeleton import get_layout
 from jaxshift.stream import Frame
 
-from data_tools.lift import lift_frame
+from data_tools.lift import LiftOptions, lift_frame
 from data_tools.readers.common import POSITIVE, ReadError, at_least, reader_options, require_dir
 from data_tools.readers.keypoints import (
     BODY_SIZE,
-    DEPTH_OPTION_RULES,
     LEFT_HIP,
     PELVIS,
+    RETIRED_DEPTH_OPTIONS,
     RIGHT_HIP,
-    DepthSource,
     assemble_wholebody,
-    depth_source,
+    check_depth,
     fill_midpoint,
     fill_neck_and_pelvis,
     need_depth,
@@ -60,10 +59,9 @@ from data_tools.readers.mediapipe import (
     holistic_wholebody,
 )
 from data_tools.readers.openpose import (
-    # The reader's BODY_25 / COCO-18 -> wholebody table and its frame-number pattern: openpose.py has no
-    # public per-person mapping or per-file frame number, and these must not drift from the reader's.
-    _BODY_INDEX,
-    _FRAME_NUMBER,
+    # The reader's BODY_25 / COCO-18 -> wholebody table and its frame-number pattern, shared so they cannot drift.
+    BODY_INDEX,
+    FRAME_NUMBER,
     BODY_POINTS,
     HAND_POINTS,
     OpenPoseFrame,
@@ -96,31 +94,31 @@ class _LiveDepth:
     """The depth image of each frame number: a ``.npy`` (T, H, W) indexed by frame number, or a folder
     whose ``.npy`` files end in their frame number (``..._000000000012.npy``), which may appear later."""
 
-    def __init__(self, source: DepthSource) -> None:
+    def __init__(self, source: LiftOptions) -> None:
         self.source = source
         self.windows, self.rules = source.settings.per_joint("wholebody")
         self.array: np.ndarray | None = None
         self.files: dict[int, Path] = {}
         self.stamp: int | None = None
-        if source.depth.is_file():
+        if source.images.is_file():
             try:
-                self.array = np.load(source.depth, mmap_mode="r", allow_pickle=False)
+                self.array = np.load(source.images, mmap_mode="r", allow_pickle=False)
             except (OSError, ValueError) as error:
-                raise ReadError(source.depth, "", f"cannot read the depth images ({error}); expected a .npy (T, H, W) array") from None
+                raise ReadError(source.images, "", f"cannot read the depth images ({error}); expected a .npy (T, H, W) array") from None
             if self.array.ndim != 3:
-                raise ReadError(source.depth, "", f"depth images must be (T, H, W), got shape {self.array.shape}")
+                raise ReadError(source.images, "", f"depth images must be (T, H, W), got shape {self.array.shape}")
 
     def image(self, number: int) -> np.ndarray | None:
         """The (H, W) depth image of frame ``number``; None while it is not there (yet) or half written."""
         if self.array is not None:
             if not 0 <= number < len(self.array):
-                raise ReadError(self.source.depth, "", f"holds {len(self.array)} depth images; frame {number} has none")
+                raise ReadError(self.source.images, "", f"holds {len(self.array)} depth images; frame {number} has none")
             return np.asarray(self.array[number])
         if number not in self.files:
-            stamp = self.source.depth.stat().st_mtime_ns
+            stamp = self.source.images.stat().st_mtime_ns
             if stamp != self.stamp or time.time_ns() - stamp <= _RESCAN_NS:  # as in _Follower.scan
                 self.stamp = stamp
-                with os.scandir(self.source.depth) as entries:
+                with os.scandir(self.source.images) as entries:
                     for entry in entries:
                         match = _TRAILING_NUMBER.search(entry.name.removesuffix(".npy")) if entry.name.endswith(".npy") else None
                         if match:
@@ -210,7 +208,7 @@ class _OpenPoseMapper:
         # Rows are OpenPose's own: coordinates then the score, so one assembly carries both.
         body = np.zeros((1, BODY_SIZE, width + 1))
         if pose is not None:
-            for target, source in enumerate(_BODY_INDEX[self.body]):  # type: ignore[index]
+            for target, source in enumerate(BODY_INDEX[self.body]):  # type: ignore[index]
                 if source >= 0:
                     body[0, target] = pose[source]
         hands = [np.zeros((1, HAND_POINTS, width + 1)) if hand is None else hand[None]
@@ -265,20 +263,14 @@ def _complete_json(file: Path) -> bool:
     return True
 
 
-@reader_options(**DEPTH_OPTION_RULES, fps=POSITIVE, scale_3d=POSITIVE, gate=POSITIVE, poll_seconds=POSITIVE,
+@reader_options(retired=RETIRED_DEPTH_OPTIONS, fps=POSITIVE, scale_3d=POSITIVE, gate=POSITIVE, poll_seconds=POSITIVE,
                 settle_seconds=POSITIVE, idle_seconds=POSITIVE, track_frames=at_least(1))
 def follow_openpose_dir(  # type: ignore[type-var]
     folder: str | Path,
     *,
     variant: Literal["auto", "2d", "3d"] = "auto",
     body: Literal["auto", "body25", "coco18"] = "auto",
-    depth: str | Path | None = None,
-    intrinsics: Any = None,
-    depth_scale: float = 0.001,
-    body_window: int = 5,
-    hand_window: int = 5,
-    body_rule: str = "median",
-    hand_rule: str = "min",
+    depth: LiftOptions | None = None,
     scale_3d: float | None = None,
     min_confidence: float = 0.0,
     fps: float = 30.0,
@@ -294,10 +286,10 @@ def follow_openpose_dir(  # type: ignore[type-var]
 ) -> Iterator[Frame]:
     """Follow ``folder`` as OpenPose writes it; one wholebody ``Frame`` per frame file, in frame order.
 
-    Files are OpenPose's ``<name>_<frame number>_keypoints.json``. variant, body, depth options,
-    scale_3d, min_confidence, gate: as for ``read_openpose`` (2D needs ``depth`` + ``intrinsics``: a
-    ``.npy`` (T, H, W) indexed by frame number, or a folder of per-frame ``.npy`` files whose names end
-    in the frame number). timestamp = frame number / fps.
+    Files are OpenPose's ``<name>_<frame number>_keypoints.json``. variant, body, depth, scale_3d,
+    min_confidence, gate: as for ``read_openpose`` (2D needs ``depth`` = ``{images, intrinsics, ...}``,
+    images a ``.npy`` (T, H, W) indexed by frame number, or a folder of per-frame ``.npy`` files whose
+    names end in the frame number). timestamp = frame number / fps.
     from_start: False leaves out the files already there when this is called.
     A file that is not valid JSON yet is retried each poll until it has stayed unchanged for
     ``settle_seconds``, then reported; so is a missing depth image. A malformed frame, or one whose
@@ -307,7 +299,7 @@ def follow_openpose_dir(  # type: ignore[type-var]
     The folder, depth images and options are checked here, before the first frame is asked for.
     """
     root = require_dir(folder, "OpenPose --write_json frames")
-    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
+    source = check_depth(depth)
     mapper = _OpenPoseMapper(root, variant, body, None if source is None else _LiveDepth(source), scale_3d,
                              min_confidence, fps, gate, track_frames)
     follower = _Follower(root, mapper, settle_seconds, skipped, report)
@@ -351,7 +343,7 @@ class _Follower:
         for name in names:
             self.known.add(name)
             file = self.root / name
-            match = _FRAME_NUMBER.search(name)
+            match = FRAME_NUMBER.search(name)
             if match is None:
                 self.skip(file, "no frame number in the file name; expected OpenPose's <name>_<number>_keypoints.json")
             elif not deliver:
@@ -410,7 +402,7 @@ class _Follower:
                 if image is None:
                     if not _settled(file, self.waiting, self.settle_seconds, now):
                         return None
-                    self.skip(file, f"no depth image for frame {number} in {mapper.depth.source.depth} "
+                    self.skip(file, f"no depth image for frame {number} in {mapper.depth.source.images} "
                               f"after {self.settle_seconds:g} s")
                     return False
             frame = mapper.frame(number, parsed, image)

@@ -355,3 +355,28 @@ def test_a_source_of_only_bad_files_writes_nothing_and_exits_2(tmp_path, capsys)
     assert "bad files: 2; no source file could be read: nothing written" in captured.out
     assert "error: no source file could be read: 2 bad source files" in captured.err
     assert not (tmp_path / "bad_ntu.h5").exists()
+
+
+def test_depth_lifting_options_are_one_mapping_and_the_old_flat_keys_say_the_new_spelling(tmp_path):
+    frames = tmp_path / "clip"
+    frames.mkdir()
+    (frames / "clip_000000000000_keypoints.json").write_text('{"people": []}')
+    np.save(tmp_path / "depth.npy", np.zeros((1, 4, 4), np.uint16))
+
+    def build_with(options: dict):
+        source = {"format": "openpose", "path": str(frames), "options": options}
+        return build_datasets(_config(Path("in"), tmp_path, groups=["body"], source=source), show_progress=False)
+
+    depth = {"images": str(tmp_path / "depth.npy"), "intrinsics": [2, 2, 5, 5]}
+    with pytest.raises(BuildError, match=r"^source\.options\.depth\.intrinsics: got \[1, 2\]; expected \(cx, cy, fx, fy\)"):
+        build_with({"depth": {**depth, "intrinsics": [1, 2]}})
+    with pytest.raises(BuildError, match=r"^source\.options\.depth\.body_window: got 2; expected an odd number"):
+        build_with({"depth": {**depth, "body_window": 2}})
+    with pytest.raises(BuildError, match=r"^source\.options\.intrinsics: got \[2, 2, 5, 5\]; expected no such option any "
+                       r"more; it is spelled depth\.intrinsics, inside the option depth \(depth: \{images: PATH"):
+        build_with({"depth": depth["images"], "intrinsics": depth["intrinsics"]})
+    with pytest.raises(BuildError, match=r"^source\.options\.depth: got '.*depth\.npy'; expected a mapping"):
+        build_with({"depth": depth["images"]})
+    # The mapping itself is accepted: the build gets past the options to the clip, in which nobody was seen.
+    result = build_with({"depth": depth})
+    assert not result.written and "no joint observed" in result.failures[0][1]

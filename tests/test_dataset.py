@@ -4,7 +4,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxshift.dataset import DatasetError, DatasetInfo, make_sequence, open_dataset, write_dataset
+from jaxshift.dataset import CoordinateOverflow, DatasetError, DatasetInfo, make_sequence, open_dataset, write_dataset
 
 
 def sequences(count: int = 3, joints: int = 15):
@@ -93,3 +93,20 @@ def test_atomic_write_leaves_no_trace_on_error(tmp_path):
         partial.write_text("new")
     assert target.read_text() == "new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+
+
+def test_a_finite_value_beyond_float32_is_an_error_naming_sample_frame_person_joint_while_nan_stays_missing():
+    joints = np.ones((3, 2, 4, 3))
+    joints[2, 1, 3, 1] = -1e39
+    joints[0, 0, 0] = np.nan
+    with pytest.raises(CoordinateOverflow, match=r"sample 'gen7': frame 2 \(0-based\), person 1, joint 3: y = -1e\+39 is beyond float32"):
+        make_sequence("gen7", joints)
+    # Where the caller's mask already says missing, the value is not a coordinate: no error.
+    mask = np.ones((3, 2, 4), bool)
+    mask[2, 1, 3] = False
+    sequence = make_sequence("gen7", joints, mask)
+    assert not sequence.mask[2, 1, 3] and not sequence.mask[0, 0, 0] and np.isnan(sequence.joints[0, 0, 0]).all()
+    scores = np.ones((1, 1, 1, 3))
+    scores[0, 0, 0, 2] = 1e300
+    with pytest.raises(CoordinateOverflow, match="joint 0: score = 1e"):
+        make_sequence("s", scores, channels="xy_score")

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from data_tools.lift import Intrinsics, LiftSettings, back_project, lift_frame, lift_sequence, project, sample_depth
+from jaxshift.skeleton import get_layout
+from data_tools.lift import Intrinsics, LiftOptionError, LiftOptions, LiftSettings, back_project, lift_frame, lift_sequence, project, sample_depth
 
 # Deliberately unequal focal lengths and an off-centre principal point, so swapped terms fail.
 CAMERA = Intrinsics(cx=330.0, cy=235.0, fx=610.0, fy=570.0)
@@ -105,3 +108,21 @@ def test_intrinsics_parse_and_validate() -> None:
         Intrinsics(1.0, 2.0, 0.0, 4.0)
     with pytest.raises(ValueError, match="cx, cy, fx, fy"):
         Intrinsics.parse([1, 2, 3])
+
+
+def test_lift_options_parse_a_mapping_validate_each_field_and_give_the_settings() -> None:
+    options = LiftOptions.parse({"images": "d.npy", "intrinsics": {"cx": 1, "cy": 2, "fx": 3, "fy": 4},
+                                 "scale": 0.01, "hand_window": 7, "hand_rule": "median"})
+    assert options.images == Path("d.npy") and options.intrinsics == Intrinsics(1.0, 2.0, 3.0, 4.0)
+    windows, rules = options.settings.per_joint("wholebody")
+    hands = list(get_layout("wholebody").groups["hands"])
+    assert windows[hands].tolist() == [7] * len(hands) and windows[0] == 5 and set(rules) == {"median"}
+    assert options.settings.depth_scale == 0.01
+    for value, field in [({"images": "d.npy"}, "intrinsics"), ({"intrinsics": [1, 2, 3, 4]}, "images"),
+                         ({"images": "d.npy", "intrinsics": [1, 2, 3, 4], "scale": 0}, "scale"),
+                         ({"images": "d.npy", "intrinsics": [1, 2, 3, 4], "body_rule": "max"}, "body_rule"),
+                         ({"images": "d.npy", "intrinsics": [1, 2, 3, 4], "window": 3}, "window"),
+                         ("d.npy", "")]:
+        with pytest.raises(LiftOptionError) as error:
+            LiftOptions.parse(value)
+        assert error.value.field == field

@@ -79,8 +79,8 @@ def test_real_frames_give_the_offline_readers_joints_one_by_one(tmp_path: Path) 
     folder = tmp_path / "json"
     shutil.copytree(real, folder)
     depth = constant_depth(tmp_path / "depth.npy", 9)
-    frames = follow(folder, depth=depth, intrinsics=CAMERA, fps=24.0)
-    (offline,) = list(READERS["openpose"](real, depth=depth, intrinsics=CAMERA, fps=24.0).sequences)
+    frames = follow(folder, depth={"images": depth, "intrinsics": CAMERA}, fps=24.0)
+    (offline,) = list(READERS["openpose"](real, depth={"images": depth, "intrinsics": CAMERA}, fps=24.0).sequences)
     assert len(frames) == 9
     np.testing.assert_allclose([frame.timestamp for frame in frames], np.arange(9) / 24.0)
     for frame, joints, mask in zip(frames, offline.joints[:, 0], offline.mask[:, 0]):
@@ -213,7 +213,7 @@ def test_a_folder_of_depth_images_is_matched_by_frame_number_and_a_missing_one_i
         write_frame(tmp_path / "json", number, [person()])
     np.save(tmp_path / "depth" / "depth_000000000000.npy", np.full((400, 400), 2000, np.uint16))
     skipped: list[tuple[str, str]] = []
-    frames = follow(tmp_path / "json", depth=tmp_path / "depth", intrinsics=CAMERA, settle_seconds=0.1, skipped=skipped)
+    frames = follow(tmp_path / "json", depth={"images": tmp_path / "depth", "intrinsics": CAMERA}, settle_seconds=0.1, skipped=skipped)
     assert len(frames) == 1 and len(skipped) == 1 and "no depth image for frame 1" in skipped[0][1]
     # Right shoulder (wholebody 2) at pixel (120, 210), 2 m away.
     np.testing.assert_allclose(frames[0].joints[2], [(120 - 500) * 2 / 1000, (210 - 480) * 2 / 990, 2.0])

@@ -9,7 +9,7 @@ from jaxshift.preprocess import (
     InvalidSequence,
     PreprocessConfig,
     PreprocessError,
-    _rotation_onto,
+    rotation_onto,
     body_axes,
     complete_frames,
     drop_incomplete_frames,
@@ -196,10 +196,10 @@ def test_rotation_onto_target_like_the_original():
     for _ in range(5):
         vector = rng.normal(size=3)
         for target in (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
-            rotation = _rotation_onto(vector, target)
+            rotation = rotation_onto(vector, target)
             np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
             np.testing.assert_allclose(rotation @ vector, np.linalg.norm(vector) * target, atol=1e-12)
-    np.testing.assert_array_equal(_rotation_onto(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 1.0])), np.eye(3))
+    np.testing.assert_array_equal(rotation_onto(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 1.0])), np.eye(3))
 
 
 def test_ntu_pre_normalisation():

@@ -32,7 +32,7 @@ def lifted(uv: np.ndarray, z: float) -> np.ndarray:
 def test_mmpose_predictions_map_to_wholebody_with_midpoint_neck_and_pelvis(tmp_path: Path) -> None:
     path = shared_path("data", "sign_pose_samples", "mmpose_wholebody_predictions", "SOUP.json")
     raw = json.loads(path.read_text())
-    source = READERS["coco_wholebody"](path, depth=plane(tmp_path / "d.npy", len(raw)), intrinsics=CAMERA)
+    source = READERS["coco_wholebody"](path, depth={"images": plane(tmp_path / "d.npy", len(raw)), "intrinsics": CAMERA})
     (sequence,) = list(source.sequences)
     assert source.failures == [] and sequence.joints.shape == (41, 1, 39, 3)
     joints = sequence.joints[:, 0].astype(np.float64)
@@ -55,11 +55,11 @@ def test_a_directory_of_predictions_and_the_openpifpaf_export(tmp_path: Path) ->
     (tmp_path / "depth").mkdir()
     plane(tmp_path / "depth" / "FOOTBALL.npy", 62)
     plane(tmp_path / "depth" / "SOUP.npy", 41)
-    source = READERS["coco_wholebody"](predictions, depth=tmp_path / "depth", intrinsics=CAMERA)
+    source = READERS["coco_wholebody"](predictions, depth={"images": tmp_path / "depth", "intrinsics": CAMERA})
     assert [s.sample_id for s in source.sequences] == ["FOOTBALL", "SOUP"] and source.failures == []
 
     export = shared_path("data", "sign_pose_samples", "npz", "SOUP_openpifpaf_wholebody.npz")
-    (sequence,) = list(READERS["coco_wholebody"](export, depth=plane(tmp_path / "p.npy", 41), intrinsics=CAMERA).sequences)
+    (sequence,) = list(READERS["coco_wholebody"](export, depth={"images": plane(tmp_path / "p.npy", 41), "intrinsics": CAMERA}).sequences)
     archive = np.load(export)
     observed = ~archive["mask"][:, 0] & (archive["confidence"][:, 0] > 0)
     np.testing.assert_array_equal(sequence.mask[:, 0, 4], observed[:, 10])  # right wrist
@@ -79,7 +79,7 @@ def test_openpifpaf_json_lines_with_two_people(tmp_path: Path) -> None:
     lines = [json.dumps({"frame": t, "predictions": [prediction(500, 20), prediction(100, 200)]}) for t in range(3)]
     path = tmp_path / "clip.jsonl"
     path.write_text("\n".join(lines) + "\n")
-    (sequence,) = list(READERS["coco_wholebody"](path, depth=plane(tmp_path / "d.npy", 3), intrinsics=CAMERA).sequences)
+    (sequence,) = list(READERS["coco_wholebody"](path, depth={"images": plane(tmp_path / "d.npy", 3), "intrinsics": CAMERA}).sequences)
     expected_head_u = 100.0  # the larger person
     assert sequence.joints[0, 0, 0, 0] == pytest.approx(lifted(np.array([expected_head_u, 100.0]), 2.0)[0], rel=1e-6)
     assert not sequence.mask[:, 0, 15 + OPENPOSE_HAND_POINTS.index(4)].any()  # left hand point 4 = index 95
@@ -103,6 +103,6 @@ def test_without_depth_it_is_an_error_that_says_what_to_give(tmp_path: Path) -> 
 def test_bad_predictions_fail_with_file_and_frame(tmp_path: Path, document: list, expected: str) -> None:
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(document))
-    source = READERS["coco_wholebody"](path, depth=plane(tmp_path / "d.npy", 1), intrinsics=CAMERA)
+    source = READERS["coco_wholebody"](path, depth={"images": plane(tmp_path / "d.npy", 1), "intrinsics": CAMERA})
     assert list(source.sequences) == []
     assert str(path) in source.failures[0][1] and expected in source.failures[0][1]

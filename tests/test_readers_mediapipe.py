@@ -68,7 +68,7 @@ def test_reduced_export_needs_depth_and_lifts_with_it(tmp_path: Path) -> None:
     for frame in range(170):
         (tmp_path / "depth" / f"{frame:04d}.npy").symlink_to(tmp_path / "frame.npy")
     camera = [625.0, 600.0, 1100.0, 1050.0]
-    source = READERS["mediapipe"](path, coordinates="depth", depth=tmp_path / "depth", intrinsics=camera)
+    source = READERS["mediapipe"](path, coordinates="depth", depth={"images": tmp_path / "depth", "intrinsics": camera})
     (sequence,) = list(source.sequences)
     shoulder, valid = named(archive, "POSE_LANDMARKS/RIGHT_SHOULDER")
     inside = valid & (shoulder[:, 0] < 1249.5) & (shoulder[:, 1] < 1249.5) & (shoulder[:, :2] >= -0.5).all(axis=1)

@@ -35,7 +35,7 @@ def test_real_frames_need_depth_and_map_to_wholebody_with_it(tmp_path: Path) -> 
     assert list(without.sequences) == []
     assert "depth" in without.failures[0][1] and "no depth is guessed" in without.failures[0][1]
 
-    source = READERS["openpose"](root, depth=constant_depth(tmp_path / "depth.npy", 9), intrinsics=CAMERA, fps=24.0)
+    source = READERS["openpose"](root, depth={"images": constant_depth(tmp_path / "depth.npy", 9), "intrinsics": CAMERA}, fps=24.0)
     (sequence,) = list(source.sequences)
     assert source.failures == [] and source.info.layout == "wholebody"
     assert sequence.joints.shape == (9, 1, 39, 3)
@@ -84,7 +84,7 @@ def test_main_person_is_kept_consistently_when_the_list_order_changes(tmp_path: 
     small = [body_at(800 - 5 * t, 200, 20) for t in range(6)]
     frames = [[person(big[t]), person(small[t])] if t % 2 else [person(small[t]), person(big[t])] for t in range(6)]
     directory = write_frames(tmp_path / "clip", frames)
-    source = READERS["openpose"](directory, depth=constant_depth(tmp_path / "d.npy", 6), intrinsics=CAMERA)
+    source = READERS["openpose"](directory, depth={"images": constant_depth(tmp_path / "d.npy", 6), "intrinsics": CAMERA})
     (sequence,) = list(source.sequences)
     expected_neck_u = [b[1, 0] for b in big]
     np.testing.assert_allclose(sequence.joints[:, 0, 1, 0], [lifted(u, 0, 1.5)[0] for u in expected_neck_u])
@@ -120,7 +120,7 @@ def test_a_directory_of_sequences_reads_each_with_its_own_depth(tmp_path: Path) 
     (tmp_path / "depth").mkdir()
     constant_depth(tmp_path / "depth" / "take.npy", 4, 1000)
     constant_depth(tmp_path / "depth" / "give.npy", 3, 1000)  # one frame short: a failure, not a crash
-    source = READERS["openpose"](tmp_path / "json", depth=tmp_path / "depth", intrinsics=CAMERA,
+    source = READERS["openpose"](tmp_path / "json", depth={"images": tmp_path / "depth", "intrinsics": CAMERA},
                                  class_names=["give", "take"], labels={"take": "take"})
     sequences = list(source.sequences)
     assert [(s.sample_id, s.label) for s in sequences] == [("take", 1)]
@@ -177,7 +177,7 @@ def test_only_the_malformed_frames_are_dropped_and_each_is_listed(tmp_path: Path
     values = json.loads(frame_file(directory, 3).read_text())
     values["people"][0]["pose_keypoints_2d"][0] = 1e39
     frame_file(directory, 3).write_text(json.dumps(values))
-    options = dict(depth=constant_depth(tmp_path / "d.npy", 5), intrinsics=CAMERA)
+    options = dict(depth={"images": constant_depth(tmp_path / "d.npy", 5), "intrinsics": CAMERA})
     source = READERS["openpose"](directory, **options)
     (sequence,) = list(source.sequences)
     (good,) = list(READERS["openpose"](reference, **options).sequences)

@@ -85,7 +85,7 @@ def _coco(root: Path) -> dict:
     frame = {"frame_id": 0, "instances": [{"keypoints": keypoints, "keypoint_scores": [0.9] * 133}]}
     (root / "clip.json").write_text(json.dumps([frame]))
     np.save(root / "depth.npy", np.full((1, 10, 10), 1000, dtype=np.uint16))
-    return {"depth": root / "depth.npy", "intrinsics": [5.0, 5.0, 10.0, 10.0]}
+    return {"depth": {"images": root / "depth.npy", "intrinsics": [5.0, 5.0, 10.0, 10.0]}}
 
 
 def _mediapipe(root: Path) -> dict:
@@ -151,19 +151,32 @@ def test_an_interrupt_is_not_swallowed_as_a_bad_file() -> None:
     ("pyskl", {"layout": "foo"}, "option layout: got 'foo'; expected one of 'body', 'hand', "),
     ("pyskl", {"max_persons": "two"}, "option max_persons: got 'two'; expected an integer or null"),
     ("openpose", {"variant": "4d"}, "option variant: got '4d'; expected one of 'auto', '2d', '3d'"),
-    ("openpose", {"body_window": 4}, "option body_window: got 4; expected an odd number of pixels >= 1"),
-    ("openpose", {"hand_rule": "max"}, "option hand_rule: got 'max'; expected one of 'median', 'min'"),
+    ("openpose", {"depth": {"images": "d.npy", "intrinsics": [1, 2, 3, 4], "body_window": 4}},
+     "option depth.body_window: got 4; expected an odd number of pixels >= 1"),
+    ("openpose", {"depth": {"images": "d.npy", "intrinsics": [1, 2, 3, 4], "hand_rule": "max"}},
+     "option depth.hand_rule: got 'max'; expected one of 'median', 'min'"),
     ("openpose", {"labels": ["a"]}, "option labels: got ['a']; expected a mapping of strings to strings or null"),
-    ("openpose", {"depth": "d.npy"}, "option intrinsics: got None; expected the camera intrinsics"),
-    ("openpose", {"intrinsics": [1, 2, 3, 4]}, "option depth: got None; expected the depth images"),
+    ("openpose", {"depth": {"images": "d.npy"}}, "option depth.intrinsics: got None; expected the camera intrinsics"),
+    ("openpose", {"depth": {"intrinsics": [1, 2, 3, 4]}}, "option depth.images: got None; expected the depth images"),
+    ("openpose", {"depth": {"images": "d.npy", "intrinsics": [1, 2, 3]}}, "option depth.intrinsics: got [1, 2, 3]; expected (cx, cy, fx, fy)"),
+    ("openpose", {"depth": "d.npy"}, "option depth: got "),
+    ("openpose", {"intrinsics": [1, 2, 3, 4]}, "option intrinsics: got [1, 2, 3, 4]; expected no such option any more; "
+     "it is spelled depth.intrinsics, inside the option depth (depth: {images: PATH, intrinsics: [cx, cy, fx, fy]"),
+    ("coco_wholebody", {"depth_scale": 0.01}, "option depth_scale: got 0.01; expected no such option any more; it is spelled depth.scale"),
+    ("coco_wholebody", {"depth": {"images": "d.npy", "intrinsics": [1, 2, 3, 4], "depth_scale": 0.01}},
+     "option depth.depth_scale: got 0.01; expected nothing: there is no such field (fields: images, intrinsics, scale"),
+    ("openpose", {"channels": "xyzw"}, "option channels: got 'xyzw'; expected one of 'xyz', 'xy', 'xy_score'"),
+    ("openpose", {"channels": "xy", "depth": {"images": "d.npy", "intrinsics": [1, 2, 3, 4]}}, "option depth: got "),
     ("mediapipe", {"coordinates": "pixels"}, "option coordinates: got 'pixels'; expected one of 'world', 'depth'"),
     ("coco_wholebody", {"gate": 0}, "option gate: got 0; expected a number > 0"),
     ("nw_ucla", {"fps": -30}, "option fps: got -30; expected a number > 0"),
 ])
-def test_bad_options_name_the_option_the_value_and_what_is_allowed(tmp_path: Path, reader: str, options: dict, expected: str) -> None:
+def test_bad_options_name_the_option_the_value_and_what_is_allowed(tmp_path: Path, reader: str, options: dict, expected: str,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # depth images "d.npy" are found relative to it
     (tmp_path / "d.npy").write_bytes(b"")
     (tmp_path / "anything").mkdir()
     (tmp_path / "anything" / "x_keypoints.json").write_text('{"people": []}')
     with pytest.raises(OptionError) as error:
-        READERS[reader](tmp_path / "anything", **{key: tmp_path / value if key == "depth" else value for key, value in options.items()})
+        READERS[reader](tmp_path / "anything", **options)
     assert str(error.value).startswith(expected)

@@ -11,8 +11,10 @@ Accepted files (one sequence per file; ``read_coco_wholebody`` takes a file or a
 * OpenPifPaf video JSON lines: one ``{"frame": n, "predictions": [{"keypoints": [x, y, c] * 133}]}`` per line
 * pose-format ``.npz`` exports (``data``, ``mask``, ``confidence``, components BODY/FACE/LEFT_HAND/RIGHT_HAND)
 
-All are 2D pixels, so the reader needs depth images and intrinsics (``data_tools.lift``); without them
-it is an error. A keypoint with score <= ``min_confidence`` is missing. With several people per frame the
+All are 2D pixels: for 3D (``channels="xyz"``, the default) the reader lifts them with depth images
+(option ``depth``, a ``data_tools.lift.LiftOptions``), and without depth it is an error;
+``channels="xy"`` keeps the pixels, ``"xy_score"`` the pixels and the keypoint score (the inferred neck
+and pelvis: the midpoints, with the smaller of the two scores). A keypoint with score <= ``min_confidence`` is missing. With several people per frame the
 main person is chosen by ``keypoints.track_main_person``.
 """
 
@@ -26,6 +28,7 @@ import numpy as np
 
 from jaxshift.dataset import Sequence
 
+from data_tools.lift import LiftOptions
 from data_tools.readers.common import (
     POSITIVE,
     ReadError,
@@ -37,13 +40,15 @@ from data_tools.readers.common import (
 )
 from data_tools.readers.keypoints import (
     BODY_SIZE,
-    DEPTH_OPTION_RULES,
+    RETIRED_DEPTH_OPTIONS,
+    Channels,
     assemble_wholebody,
+    check_depth,
     check_labels,
-    depth_source,
     fill_neck_and_pelvis,
     lift_wholebody,
     need_depth,
+    planar_joints,
     source_files,
     track_main_person,
     wholebody_batch,
@@ -214,54 +219,58 @@ def _ordered(path: Path, numbers: list[int], frames: Frames) -> tuple[np.ndarray
 def coco_wholebody_sequence(
     path: str | Path,
     *,
-    depth: Any,
+    depth: LiftOptions | None,
     depth_key: str | None = None,
+    channels: str = "xyz",
     min_confidence: float = 0.0,
     fps: float | None = None,
     gate: float = 1.0,
     label: int = -1,
 ) -> Sequence:
-    """One predictions file -> a ``wholebody`` Sequence (M=1), lifted with ``depth`` (a DepthSource)."""
+    """One predictions file -> a ``wholebody`` Sequence (M=1): lifted with ``depth`` for ``channels``
+    "xyz", else kept 2D ("xy", "xy_score")."""
     path = Path(path)
     numbers, frames = read_coco_wholebody_file(path)
-    if depth is None:
+    if depth is None and channels == "xyz":
         raise need_depth(path, "COCO-WholeBody keypoints")
     body_only = [[(points[:17], scores[:17] > min_confidence) for points, scores in people] for people in frames]
     main = track_main_person(body_only, gate=gate)
     num_frames = len(frames)
-    body = np.zeros((num_frames, BODY_SIZE, 2))
+    # (x, y, score) rows, so one assembly carries the scores along.
+    body = np.zeros((num_frames, BODY_SIZE, 3))
     body_valid = np.zeros((num_frames, BODY_SIZE), dtype=bool)
-    left = np.zeros((num_frames, 21, 2))
+    left = np.zeros((num_frames, 21, 3))
     left_valid = np.zeros((num_frames, 21), dtype=bool)
-    right = np.zeros((num_frames, 21, 2))
+    right = np.zeros((num_frames, 21, 3))
     right_valid = np.zeros((num_frames, 21), dtype=bool)
     for frame, person in enumerate(main):
         if person < 0:
             continue
         points, scores = frames[frame][person]
+        rows = np.concatenate([points, scores[:, None]], axis=1)
         seen = scores > min_confidence
         for target, source in enumerate(_BODY_INDEX):
             if source >= 0:
-                body[frame, target], body_valid[frame, target] = points[source], seen[source]
-        left[frame], left_valid[frame] = points[LEFT_HAND], seen[LEFT_HAND]
-        right[frame], right_valid[frame] = points[RIGHT_HAND], seen[RIGHT_HAND]
-    uv, valid = assemble_wholebody(body, body_valid, left, left_valid, right, right_valid)
-    joints, mask = lift_wholebody(uv, valid, depth, depth_key, str(path))
-    fill_neck_and_pelvis(joints, mask)
-    return wholebody_sequence(path.stem, joints, mask, numbers, fps, label, str(path))
+                body[frame, target], body_valid[frame, target] = rows[source], seen[source]
+        left[frame], left_valid[frame] = rows[LEFT_HAND], seen[LEFT_HAND]
+        right[frame], right_valid[frame] = rows[RIGHT_HAND], seen[RIGHT_HAND]
+    rows, mask = assemble_wholebody(body, body_valid, left, left_valid, right, right_valid)
+    uv, score = rows[..., :2], rows[..., 2].copy()
+    if channels == "xyz":
+        joints, mask = lift_wholebody(uv, mask, depth, depth_key, str(path))  # type: ignore[arg-type]
+        fill_neck_and_pelvis(joints, mask)
+    else:
+        fill_neck_and_pelvis(uv, mask, score)
+        joints = planar_joints(uv, score, channels)
+    return wholebody_sequence(path.stem, joints, mask, numbers, fps, label, str(path), channels)
 
 
-@reader_options(**DEPTH_OPTION_RULES, fps=POSITIVE, gate=POSITIVE)
+@reader_options(retired=RETIRED_DEPTH_OPTIONS, fps=POSITIVE, gate=POSITIVE)
 def read_coco_wholebody(
     path: str | Path,
     *,
-    depth: str | Path | None = None,
-    intrinsics: Any = None,
-    depth_scale: float = 0.001,
-    body_window: int = 5,
-    hand_window: int = 5,
-    body_rule: str = "median",
-    hand_rule: str = "min",
+    channels: Channels = "xyz",
+    depth: LiftOptions | None = None,
     min_confidence: float = 0.0,
     fps: float | None = None,
     gate: float = 1.0,
@@ -269,16 +278,16 @@ def read_coco_wholebody(
     labels: dict[str, str] | None = None,
 ) -> SourceData:
     """COCO-WholeBody prediction files (a file, or a directory of .json/.jsonl/.npz files) as a lazy
-    ``wholebody`` stream (M=1). Depth options as in ``read_openpose``; with several files the depth of
-    file X is ``depth/X.npy`` or ``depth/X/`` (X = file name without suffix)."""
+    ``wholebody`` stream (M=1). channels and depth as in ``read_openpose``; with several files the depth
+    images of file X are ``images/X.npy`` or ``images/X/`` (X = file name without suffix)."""
     root, files, single = source_files(path, (".json", ".jsonl", ".npz"), "no .json, .jsonl or .npz prediction files in the directory")
-    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
-    if source is None:
+    source = check_depth(depth, channels)
+    if source is None and channels == "xyz":
         raise need_depth(root, "COCO-WholeBody keypoints")
     class_names, labels = check_labels(class_names, labels)
 
     def read_sequence(file: Path, depth_key: str | None, label: int) -> Sequence:
-        return coco_wholebody_sequence(file, depth=source, depth_key=depth_key, min_confidence=min_confidence,
-                                       fps=fps, gate=gate, label=label)
+        return coco_wholebody_sequence(file, depth=source, depth_key=depth_key, channels=channels,
+                                       min_confidence=min_confidence, fps=fps, gate=gate, label=label)
 
-    return wholebody_batch("coco_wholebody", root, files, single, class_names, labels, read_sequence)
+    return wholebody_batch("coco_wholebody", root, files, single, class_names, labels, read_sequence, channels=channels)

@@ -12,6 +12,7 @@ against their signatures (``reader_options``) before they read anything.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import json
@@ -21,15 +22,22 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, TypeVar
+from typing import Any, Callable, Iterable, Iterator, Mapping, TypeVar
 
 import numpy as np
 
-from jaxshift.dataset import DatasetError, DatasetInfo, Sequence, make_sequence
+from jaxshift.dataset import (  # the float32 names are used here and by the format modules
+    BEYOND_FLOAT32,
+    FLOAT32_MAX,
+    CoordinateOverflow,
+    DatasetError,
+    DatasetInfo,
+    Sequence,
+    make_sequence,
+    overflows_float32,
+)
 from jaxshift.skeleton import get_layout
 
-FLOAT32_MAX = float(np.finfo(np.float32).max)
-BEYOND_FLOAT32 = f"beyond float32 (largest {FLOAT32_MAX:.6g}), the precision the dataset stores; expected a real coordinate"
 
 
 class ReadError(ValueError):
@@ -158,13 +166,6 @@ def number_array(
     return array
 
 
-def overflows_float32(values: np.ndarray) -> np.ndarray:
-    """Which of ``values`` (any shape) are finite but become infinite as float32."""
-    values = np.asarray(values, dtype=np.float64)
-    with np.errstate(over="ignore"):
-        return np.isfinite(values) & ~np.isfinite(values.astype(np.float32))
-
-
 def require_float32(
     values: np.ndarray,
     path: str | Path,
@@ -192,20 +193,18 @@ def reader_sequence(
     where: str = "",
     **fields: Any,
 ) -> Sequence:
-    """``make_sequence`` for readers: an observed joint (mask True) whose coordinate overflows float32
-    is a ReadError naming the frame, person and joint, instead of silently becoming missing.
+    """``make_sequence`` for readers: its ``CoordinateOverflow`` (an observed value beyond float32) becomes
+    a ReadError naming the file, frame, person and joint (with the layout's joint name).
 
-    joints: (T, M, V, 3) float64; mask: (T, M, V); fields: frame_time and the metadata of make_sequence.
+    joints: (T, M, V, C) float64; mask: (T, M, V); fields: frame_time and the metadata of make_sequence.
     """
-    joints = np.asarray(joints, dtype=np.float64)
-    bad = overflows_float32(joints) & np.asarray(mask, dtype=bool)[..., None]
-    if bad.any():
-        frame, person, joint, axis = (int(i) for i in np.argwhere(bad)[0])
-        name = get_layout(layout).joint_names[joint]
+    try:
+        return make_sequence(sample_id, np.asarray(joints, dtype=np.float64), mask, **fields)
+    except CoordinateOverflow as error:
+        name = get_layout(layout).joint_names[error.joint]
         place = f"{where}, " if where else ""
-        raise ReadError(path, f"{place}frame {frame} (0-based), person {person}, joint {joint} ({name})",
-                        f"{'xyz'[axis]} = {joints[frame, person, joint, axis]:.6g} is {BEYOND_FLOAT32}")
-    return make_sequence(sample_id, joints, mask, **fields)
+        raise ReadError(path, f"{place}frame {error.frame} (0-based), person {error.person}, joint {error.joint} ({name})",
+                        f"{error.channel} = {error.value:.6g} is {BEYOND_FLOAT32}") from None
 
 
 def parse_float(token: str, path: Path, where: str, what: str, *, float32: bool = False) -> float:
@@ -296,6 +295,8 @@ def _matches(value: Any, hint: Any) -> bool:
     arguments = typing.get_args(hint)
     if hint is Any:
         return True
+    if _is_option_type(hint):
+        return isinstance(value, (hint, Mapping))
     if hint is None or hint is type(None):
         return value is None
     if origin is typing.Literal:
@@ -321,10 +322,25 @@ def _matches(value: Any, hint: Any) -> bool:
     return isinstance(value, origin or hint) if isinstance(origin or hint, type) else True
 
 
+def _is_option_type(hint: Any) -> bool:
+    """An options object (e.g. ``data_tools.lift.LiftOptions``): a dataclass with a ``parse(mapping)``
+    classmethod whose errors carry ``field``, ``value`` and ``expected``."""
+    return isinstance(hint, type) and dataclasses.is_dataclass(hint) and callable(getattr(hint, "parse", None))
+
+
+def _option_type(hint: Any) -> Any:
+    """The options-object type ``hint`` allows (alone or in a union), or None."""
+    if _is_option_type(hint):
+        return hint
+    return next((argument for argument in typing.get_args(hint) if _is_option_type(argument)), None)
+
+
 def _describe(hint: Any) -> str:
     """What ``hint`` allows, in words, for an error message."""
     origin = typing.get_origin(hint)
     arguments = typing.get_args(hint)
+    if _is_option_type(hint):
+        return f"a mapping of {', '.join(item.name for item in dataclasses.fields(hint))}"
     if hint is None or hint is type(None):
         return "null"
     if origin is typing.Literal:
@@ -348,11 +364,34 @@ def _plural(hint: Any) -> str:
 F = TypeVar("F", bound=Callable[..., SourceData])
 
 
-def reader_options(**rules: Rule) -> Callable[[F], F]:
+def _parse_option(kind: Any, name: str, value: Any) -> Any:
+    """``kind.parse(value)``; its error (which carries ``field``, ``value``, ``expected``) becomes an
+    OptionError named ``name.field`` (``name`` alone for the value as a whole)."""
+    try:
+        return kind.parse(value)
+    except ValueError as error:
+        if not hasattr(error, "field"):
+            raise
+        raise OptionError(f"{name}.{error.field}" if error.field else name, error.value, error.expected) from None
+
+
+def refuse_retired(reader: Callable[..., Any], options: Mapping[str, Any]) -> None:
+    """An ``OptionError`` for the first option in ``options`` that ``reader`` (decorated with
+    ``reader_options(retired=...)``) no longer takes, saying how it is spelled now."""
+    retired = getattr(reader, "retired_options", {})
+    for name, value in options.items():
+        if name in retired:
+            raise OptionError(name, value, f"no such option any more; it is spelled {retired[name]}")
+
+
+def reader_options(*, retired: Mapping[str, str] | None = None, **rules: Rule) -> Callable[[F], F]:
     """Decorate a batch reader so every keyword option is checked against the reader's type hints, and
     ``rules[name]`` when given, before anything is read; a bad one is an ``OptionError``.
 
-    Types follow what YAML gives: an integer is also a float, a string is also a path, a list is a tuple.
+    Types follow what YAML gives: an integer is also a float, a string is also a path, a list is a tuple,
+    and a mapping is an options object (a hint such as ``LiftOptions | None``), which is parsed here: its
+    errors name the option and the field (``depth.intrinsics``).
+    retired: old option name -> its new spelling; giving one is an OptionError that says the new spelling.
     """
 
     def decorate(reader: F) -> F:
@@ -363,11 +402,16 @@ def reader_options(**rules: Rule) -> Callable[[F], F]:
 
         @functools.wraps(reader)
         def checked(*args: Any, **options: Any) -> SourceData:
+            refuse_retired(checked, options)
             hints = typing.get_type_hints(reader)
             bound = signature.bind(*args, **options)
             for name in options:
                 value = bound.arguments[name]
                 hint = hints.get(name, Any)
+                kind = _option_type(hint)
+                if kind is not None and value is not None:
+                    options[name] = _parse_option(kind, name, value)
+                    continue
                 if not _matches(value, hint):
                     raise OptionError(name, value, _describe(hint))
                 rule = rules.get(name)
@@ -375,6 +419,7 @@ def reader_options(**rules: Rule) -> Callable[[F], F]:
                     raise OptionError(name, value, rule.expected)
             return reader(*args, **options)
 
+        checked.retired_options = dict(retired or {})  # type: ignore[attr-defined]
         return checked  # type: ignore[return-value]
 
     return decorate

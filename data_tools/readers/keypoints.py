@@ -2,35 +2,26 @@
 
 * ``track_main_person``: which of several detected people is the one to keep, consistently over frames.
 * ``assemble_wholebody``: body (15) + OpenPose-ordered hands (21 each) -> jaxshift's ``wholebody`` (39).
-* ``DepthSource`` / ``lift_wholebody``: 2D pixels become 3D only through ``data_tools.lift`` with real
-  depth images; a 2D source without them is an error that says so (no depth is ever guessed).
+* ``check_depth`` / ``lift_wholebody``: 2D pixels become 3D only through ``data_tools.lift`` with real
+  depth images (the option ``depth``, a ``LiftOptions``); a 2D source read as 3D without them is an
+  error that says so (no depth is ever guessed). ``planar_joints``: or they stay 2D (option
+  ``channels``: ``xy``, or ``xy_score`` with the detector's confidence as the third channel).
 * ``source_files`` / ``check_labels`` / ``wholebody_batch`` / ``wholebody_sequence``: the batch-reader
   scaffolding the three readers share, so each format module keeps only how its files are parsed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence as Seq
+from typing import Any, Callable, Literal, Sequence as Seq
 
 import numpy as np
 
 from jaxshift.dataset import DatasetInfo, Sequence
 from jaxshift.skeleton import OPENPOSE_HAND_POINTS, get_layout
 
-from data_tools.lift import RULES, Intrinsics, LiftSettings, lift_sequence
-from data_tools.readers.common import (
-    ODD_WINDOW,
-    POSITIVE,
-    OptionError,
-    ReadError,
-    Rule,
-    SourceData,
-    collect,
-    one_of,
-    reader_sequence,
-)
+from data_tools.lift import FLAT_OPTIONS, NEW_SPELLING, LiftOptions, lift_sequence
+from data_tools.readers.common import OptionError, ReadError, SourceData, collect, reader_sequence
 
 WHOLEBODY = get_layout("wholebody")
 BODY_SIZE = len(WHOLEBODY.groups["body"])
@@ -44,6 +35,8 @@ LEFT_WRIST = WHOLEBODY.index("left_wrist")
 RIGHT_WRIST = WHOLEBODY.index("right_wrist")
 LEFT_HIP = WHOLEBODY.index("left_hip")
 RIGHT_HIP = WHOLEBODY.index("right_hip")
+# The reader option every 2D-keypoint reader takes: lift to 3D ("xyz", with ``depth``) or keep 2D.
+Channels = Literal["xyz", "xy", "xy_score"]
 
 
 def track_main_person(
@@ -139,18 +132,24 @@ def assemble_wholebody(
     return points, valid
 
 
-def fill_midpoint(points: np.ndarray, valid: np.ndarray, target: int, first: int, second: int) -> None:
-    """points[:, target] = midpoint of joints ``first`` and ``second`` where both are valid (in place)."""
+def fill_midpoint(
+    points: np.ndarray, valid: np.ndarray, target: int, first: int, second: int, score: np.ndarray | None = None
+) -> None:
+    """points[:, target] = midpoint of joints ``first`` and ``second`` where both are valid (in place);
+    score (T, V), when given, gets the smaller of the two scores: an inferred joint is as sure as its
+    less sure end."""
     both = valid[:, first] & valid[:, second]
     points[:, target] = np.where(both[:, None], (points[:, first] + points[:, second]) / 2.0, np.nan)
     valid[:, target] = both
+    if score is not None:
+        score[:, target] = np.where(both, np.minimum(score[:, first], score[:, second]), 0.0)
 
 
-def fill_neck_and_pelvis(points: np.ndarray, valid: np.ndarray) -> None:
+def fill_neck_and_pelvis(points: np.ndarray, valid: np.ndarray, score: np.ndarray | None = None) -> None:
     """For estimators without those joints (in place): neck = midpoint of the shoulders, pelvis = midpoint
-    of the hips. points (T, 39, D), valid (T, 39) in ``wholebody`` order."""
-    fill_midpoint(points, valid, NECK, LEFT_SHOULDER, RIGHT_SHOULDER)
-    fill_midpoint(points, valid, PELVIS, LEFT_HIP, RIGHT_HIP)
+    of the hips. points (T, 39, D), valid (T, 39) and score (T, 39) in ``wholebody`` order."""
+    fill_midpoint(points, valid, NECK, LEFT_SHOULDER, RIGHT_SHOULDER, score)
+    fill_midpoint(points, valid, PELVIS, LEFT_HIP, RIGHT_HIP, score)
 
 
 class _DepthFiles:
@@ -173,111 +172,91 @@ class _DepthFiles:
         return image
 
 
-@dataclass(frozen=True)
-class DepthSource:
-    """Depth images and intrinsics for lifting a 2D source, and the lifting rules.
-
-    depth: a ``.npy`` array (T, H, W), or a directory of per-frame ``(H, W)`` ``.npy`` files (sorted by
-    name, one per keypoint frame); when a reader reads several sequences, the one for sequence ``X`` is
-    ``depth/X.npy`` or ``depth/X/``. Values are raw sensor units (0 = no measurement) times depth_scale = metres.
-    """
-
-    depth: Path
-    intrinsics: Intrinsics
-    settings: LiftSettings
-
-    def frames(self, sequence: str | None, num_frames: int, source_file: str) -> Any:
-        """The depth images of one sequence (``sequence`` None: ``depth`` itself), checked against ``num_frames``."""
-        root = self.depth if sequence is None else self._find(sequence, source_file)
-        if root.is_dir():
-            files = sorted(root.glob("*.npy"))
-            frames: Any = _DepthFiles(files)
-        else:
-            try:
-                frames = np.load(root, mmap_mode="r", allow_pickle=False)
-            except (OSError, ValueError) as error:
-                raise ReadError(root, "", f"cannot read the depth images ({error}); expected a .npy (T, H, W) array") from None
-            if frames.ndim != 3:
-                raise ReadError(root, "", f"depth images must be (T, H, W), got shape {frames.shape}")
-        if len(frames) != num_frames:
-            raise ReadError(source_file, "", f"has {num_frames} keypoint frames but {root} holds {len(frames)} depth images")
-        return frames
-
-    def _find(self, sequence: str, source_file: str) -> Path:
-        for candidate in (self.depth / f"{sequence}.npy", self.depth / sequence):
-            if candidate.exists():
-                return candidate
-        raise ReadError(source_file, "", f"no depth images for sequence '{sequence}': expected {self.depth / sequence}.npy or {self.depth / sequence}/")
+def depth_frames(depth: LiftOptions, sequence: str | None, num_frames: int, source_file: str) -> Any:
+    """The depth images of one sequence (``sequence`` None: ``depth.images`` itself, else
+    ``images/<sequence>.npy`` or ``images/<sequence>/``), checked against ``num_frames``."""
+    root = depth.images if sequence is None else _sequence_images(depth.images, sequence, source_file)
+    if root.is_dir():
+        frames: Any = _DepthFiles(sorted(root.glob("*.npy")))
+    else:
+        try:
+            frames = np.load(root, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError) as error:
+            raise ReadError(root, "", f"cannot read the depth images ({error}); expected a .npy (T, H, W) array") from None
+        if frames.ndim != 3:
+            raise ReadError(root, "", f"depth images must be (T, H, W), got shape {frames.shape}")
+    if len(frames) != num_frames:
+        raise ReadError(source_file, "", f"has {num_frames} keypoint frames but {root} holds {len(frames)} depth images")
+    return frames
 
 
-def depth_source(
-    depth: str | Path | None,
-    intrinsics: Any,
-    depth_scale: float = 0.001,
-    body_window: int = 5,
-    hand_window: int = 5,
-    body_rule: str = "median",
-    hand_rule: str = "min",
-) -> DepthSource | None:
-    """Reader options -> DepthSource (None when no depth is given); depth without intrinsics, or the
-    other way round, is an OptionError."""
-    if depth is None:
-        if intrinsics is not None:
-            raise OptionError("depth", None, "the depth images the given intrinsics belong to (a .npy file or a directory)")
-        return None
-    if intrinsics is None:
-        raise OptionError("intrinsics", None, "the camera intrinsics (cx, cy, fx, fy) of the depth images")
-    try:
-        camera = Intrinsics.parse(intrinsics)
-    except (TypeError, ValueError) as error:
-        raise OptionError("intrinsics", intrinsics, f"(cx, cy, fx, fy) or {{cx, cy, fx, fy}}, finite, fx and fy > 0 ({error})") from None
-    depth = Path(depth)
-    if not depth.exists():
-        raise ReadError(depth, "", "no such depth image file or directory")
-    settings = LiftSettings(
-        depth_scale=float(depth_scale),
-        default_window=int(body_window),
-        default_rule=body_rule,  # type: ignore[arg-type]
-        windows=(("hands", int(hand_window)),),
-        rules=(("hands", hand_rule),),  # type: ignore[arg-type]
-    )
-    settings.per_joint("wholebody")  # validate windows and rules now, not at the first file
-    return DepthSource(depth=depth, intrinsics=camera, settings=settings)
+def _sequence_images(images: Path, sequence: str, source_file: str) -> Path:
+    for candidate in (images / f"{sequence}.npy", images / sequence):
+        if candidate.exists():
+            return candidate
+    raise ReadError(source_file, "", f"no depth images for sequence '{sequence}': expected {images / sequence}.npy or {images / sequence}/")
 
 
-# The rules of the depth options every 2D reader takes (``depth_source``'s arguments).
-DEPTH_OPTION_RULES: dict[str, Rule] = {
-    "depth_scale": POSITIVE,
-    "body_window": ODD_WINDOW,
-    "hand_window": ODD_WINDOW,
-    "body_rule": one_of(RULES),
-    "hand_rule": one_of(RULES),
+# The flat depth options that ``LiftOptions`` replaced: a reader given one says how it is spelled now.
+RETIRED_DEPTH_OPTIONS: dict[str, str] = {
+    old: f"depth.{new}, inside the option depth ({NEW_SPELLING})" for old, new in FLAT_OPTIONS.items()
 }
 
 
+def check_depth(depth: LiftOptions | None, channels: str = "xyz") -> LiftOptions | None:
+    """The reader option ``depth`` (already a LiftOptions, see ``reader_options``), checked before any file
+    is read: its images exist; depth with 2D ``channels`` (which keep the pixels) is an OptionError."""
+    if depth is None:
+        return None
+    if channels != "xyz":
+        raise OptionError("depth", depth.images, f"no depth with channels '{channels}': 2D channels keep the "
+                          "pixel coordinates; depth images lift them to 3D (channels: xyz)")
+    if not depth.images.exists():
+        raise ReadError(depth.images, "", "no such depth image file or directory")
+    return depth
+
+
 def need_depth(file: str | Path, what: str) -> ReadError:
-    """The error for a 2D source read without depth images."""
+    """The error for a 2D source read as 3D without depth images."""
     return ReadError(
         file,
         "",
-        f"{what} are 2D pixel coordinates; jaxshift needs 3D joints. Give depth images registered to the "
-        "colour camera and its intrinsics (reader options 'depth' and 'intrinsics'; see data_tools.lift) "
-        "so the keypoints can be lifted; no depth is guessed",
+        f"{what} are 2D pixel coordinates. Give depth images registered to the colour camera and its "
+        "intrinsics (reader option depth: {images: ..., intrinsics: ...}; see data_tools.lift) so the "
+        "keypoints can be lifted to 3D (no depth is guessed), or keep them 2D with the reader option "
+        "channels: xy (or xy_score, with the detector's confidence)",
     )
 
 
 def lift_wholebody(
-    uv: np.ndarray, valid: np.ndarray, source: DepthSource, sequence: str | None, source_file: str
+    uv: np.ndarray, valid: np.ndarray, depth: LiftOptions, sequence: str | None, source_file: str
 ) -> tuple[np.ndarray, np.ndarray]:
     """uv (T, 39, 2) pixels, valid (T, 39) in ``wholebody`` order -> joints (T, 39, 3) metres, mask (T, 39)."""
-    frames = source.frames(sequence, len(uv), source_file)
-    return lift_sequence(uv, valid, frames, source.intrinsics, "wholebody", source.settings)
+    frames = depth_frames(depth, sequence, len(uv), source_file)
+    return lift_sequence(uv, valid, frames, depth.intrinsics, "wholebody", depth.settings)
+
+
+def planar_joints(uv: np.ndarray, score: np.ndarray, channels: str) -> np.ndarray:
+    """Keypoints kept 2D: uv (T, V, 2) pixels and score (T, V) -> (T, V, 2) for ``xy``, (T, V, 3) with the
+    score as the third channel for ``xy_score``."""
+    if channels == "xy":
+        return np.asarray(uv, dtype=np.float64)
+    if channels == "xy_score":
+        return np.concatenate([uv, np.asarray(score, dtype=np.float64)[..., None]], axis=-1)
+    raise ValueError(f"planar channels are 'xy' or 'xy_score', got {channels!r}")
 
 
 def wholebody_sequence(
-    name: str, joints: np.ndarray, mask: np.ndarray, frame_numbers: np.ndarray, fps: float | None, label: int, source_file: str
+    name: str,
+    joints: np.ndarray,
+    mask: np.ndarray,
+    frame_numbers: np.ndarray,
+    fps: float | None,
+    label: int,
+    source_file: str,
+    channels: str = "xyz",
 ) -> Sequence:
-    """The main person's joints (T, 39, 3) and mask (T, 39) -> a ``wholebody`` Sequence (M=1).
+    """The main person's joints (T, 39, C) and mask (T, 39) -> a ``wholebody`` Sequence (M=1) of ``channels``.
 
     frame_numbers (T,): frame_time is frame_numbers / fps, or the frame numbers themselves without an fps.
     """
@@ -290,6 +269,7 @@ def wholebody_sequence(
         frame_time=frame_numbers / fps if fps else frame_numbers,
         label=label,
         source_file=source_file,
+        channels=channels,
     )
 
 
@@ -335,6 +315,7 @@ def wholebody_batch(
     name_of: Callable[[Path], str] = lambda item: item.stem,
     note: str = "",
     failures: list[tuple[str, str]] | None = None,
+    channels: str = "xyz",
 ) -> SourceData:
     """A lazy ``wholebody`` stream (M=1) of ``read_sequence(item, depth_key, label)`` over ``items``.
 
@@ -343,6 +324,7 @@ def wholebody_batch(
     depth_key is None when ``single`` (the depth option is that one sequence's own), else that name.
     Items without a label get -1; a bad item is recorded in ``SourceData.failures`` (``collect``).
     failures: that list, when ``read_sequence`` also reports into it (e.g. single bad frames).
+    channels: what the sequences hold (``jaxshift.dataset.CHANNELS``), recorded in ``DatasetInfo``.
     """
     failures = [] if failures is None else failures
 
@@ -352,5 +334,5 @@ def wholebody_batch(
         return read_sequence(item, None if single else name, label)
 
     info = DatasetInfo(layout="wholebody", num_persons=1, class_names=class_names,
-                       source=f"data_tools.readers.{reader}: {root}{note}")
+                       source=f"data_tools.readers.{reader}: {root}{note}", channels=channels)
     return SourceData(info=info, sequences=collect(items, read_one, failures), failures=failures)

@@ -19,28 +19,36 @@ Coordinates (``coordinates``):
   is placed with its wrist on the world pose wrist (an approximation: the scale is the body's);
   ``hands="missing"`` leaves them missing instead.
 * ``"depth"``: image landmarks (pixels) lifted with depth images (``data_tools.lift``), as for OpenPose.
+
+Or 2D (``channels``, default ``"xyz"`` for the 3D choices above): ``"xy"`` keeps the image landmarks as
+pixels, ``"xy_score"`` adds the export's confidence as the third channel (neck and pelvis: midpoints,
+with the smaller score). ``coordinates`` chooses among the 3D sources only; with 2D channels it must
+not be ``"depth"``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
 from jaxshift.dataset import Sequence
 
-from data_tools.readers.common import ReadError, SourceData, reader_options, require_float32
+from data_tools.lift import LiftOptions
+from data_tools.readers.common import OptionError, ReadError, SourceData, reader_options, require_float32
 from data_tools.readers.keypoints import (
-    DEPTH_OPTION_RULES,
     LEFT_WRIST,
+    RETIRED_DEPTH_OPTIONS,
     RIGHT_WRIST,
+    Channels,
     assemble_wholebody,
+    check_depth,
     check_labels,
-    depth_source,
     fill_neck_and_pelvis,
     lift_wholebody,
     need_depth,
+    planar_joints,
     source_files,
     track_main_person,
     wholebody_batch,
@@ -101,6 +109,7 @@ class HolisticExport:
             raise ReadError(path, "dims", f"expected the canvas width and height (> 0), got {dims.tolist()}")
         self.width, self.height = float(dims[0]), float(dims[1])
         self.valid = ~mask & (confidence > 0) & np.isfinite(self.data).all(axis=-1)
+        self.confidence = np.where(self.valid, np.asarray(confidence, dtype=np.float64), 0.0)
         self.index = {name: position for position, name in enumerate(names)}
 
     @classmethod
@@ -131,9 +140,17 @@ class HolisticExport:
     def points(self, component: str, names: tuple[str | None, ...], person: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(T, len(names), 3) coordinates and (T, len(names)) validity of the chosen person; a name that is
         None or absent from the export is invalid."""
+        points, valid, _ = self.points_and_scores(component, names, person)
+        return points, valid
+
+    def points_and_scores(
+        self, component: str, names: tuple[str | None, ...], person: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``points`` and the (T, len(names)) confidence of each (0 where invalid)."""
         frames = np.arange(self.num_frames)
         points = np.zeros((self.num_frames, len(names), 3))
         valid = np.zeros((self.num_frames, len(names)), dtype=bool)
+        scores = np.zeros((self.num_frames, len(names)))
         chosen = np.maximum(person, 0)
         for target, name in enumerate(names):
             position = self.index.get(f"{component}/{name}") if name else None
@@ -141,7 +158,8 @@ class HolisticExport:
                 continue
             points[:, target] = self.data[frames, chosen, position]
             valid[:, target] = self.valid[frames, chosen, position] & (person >= 0)
-        return points, valid
+            scores[:, target] = np.where(valid[:, target], self.confidence[frames, chosen, position], 0.0)
+        return points, valid, scores
 
 
 def _main_person(export: HolisticExport) -> np.ndarray:
@@ -184,10 +202,20 @@ def _hand_to_world(
 def holistic_image_points(export: HolisticExport, person: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The image landmarks (pixels) of ``person`` (T,) in ``wholebody`` order: uv (T, 39, 2), valid (T, 39).
     Neck and pelvis are left invalid: they are midpoints, filled by the caller in its own space."""
-    body, body_valid = export.points(POSE, BODY_NAMES, person)
-    left = export.points(HANDS["left"], HAND_NAMES, person)
-    right = export.points(HANDS["right"], HAND_NAMES, person)
-    return assemble_wholebody(body[..., :2], body_valid, left[0][..., :2], left[1], right[0][..., :2], right[1])
+    rows, valid = holistic_image_rows(export, person)
+    return rows[..., :2], valid
+
+
+def holistic_image_rows(export: HolisticExport, person: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``holistic_image_points`` with the confidence: rows (T, 39, 3) = u, v, score; valid (T, 39)."""
+    parts = [export.points_and_scores(component, names, person)
+             for component, names in ((POSE, BODY_NAMES), (HANDS["left"], HAND_NAMES), (HANDS["right"], HAND_NAMES))]
+    (body, body_valid, body_score), (left, left_valid, left_score), (right, right_valid, right_score) = parts
+
+    def rows(points: np.ndarray, score: np.ndarray) -> np.ndarray:
+        return np.concatenate([points[..., :2], score[..., None]], axis=-1)
+    return assemble_wholebody(rows(body, body_score), body_valid, rows(left, left_score), left_valid,
+                              rows(right, right_score), right_valid)
 
 
 def holistic_wholebody(
@@ -196,12 +224,18 @@ def holistic_wholebody(
     *,
     coordinates: Literal["world", "depth"] = "world",
     hands: Literal["scaled", "missing"] = "scaled",
-    depth: Any = None,
+    depth: LiftOptions | None = None,
     depth_key: str | None = None,
+    channels: str = "xyz",
 ) -> tuple[np.ndarray, np.ndarray]:
     """The landmarks of ``person`` (T,) mapped to ``wholebody`` (module docstring): joints (T, 39, 3)
-    metres and mask (T, 39)."""
+    metres and mask (T, 39); for 2D ``channels`` joints (T, 39, 2 or 3) in pixels (and scores)."""
     path = export.path
+    if channels != "xyz":
+        rows, mask = holistic_image_rows(export, person)
+        uv, score = rows[..., :2], rows[..., 2].copy()
+        fill_neck_and_pelvis(uv, mask, score)
+        return planar_joints(uv, score, channels), mask
     if coordinates == "world":
         if not export.has(WORLD):
             raise ReadError(path, "point_names", f"no {WORLD}: this export has only image landmarks; read it with "
@@ -232,45 +266,48 @@ def mediapipe_sequence(
     *,
     coordinates: Literal["world", "depth"] = "world",
     hands: Literal["scaled", "missing"] = "scaled",
-    depth: Any = None,
+    depth: LiftOptions | None = None,
     depth_key: str | None = None,
+    channels: str = "xyz",
     label: int = -1,
 ) -> Sequence:
-    """One Holistic export -> a ``wholebody`` Sequence (M=1); frame_time from the export's fps."""
+    """One Holistic export -> a ``wholebody`` Sequence (M=1) of ``channels``; frame_time from the export's fps."""
     path = Path(path)
     export = HolisticExport.load(path)
     if not export.has(POSE):
         raise ReadError(path, "point_names", f"no {POSE} points; expected a MediaPipe Holistic export")
     person = _main_person(export)
-    joints, mask = holistic_wholebody(export, person, coordinates=coordinates, hands=hands, depth=depth, depth_key=depth_key)
+    joints, mask = holistic_wholebody(export, person, coordinates=coordinates, hands=hands, depth=depth,
+                                      depth_key=depth_key, channels=channels)
     frames = np.arange(export.num_frames, dtype=np.float64)
-    return wholebody_sequence(path.stem, joints, mask, frames, export.fps, label, str(path))
+    return wholebody_sequence(path.stem, joints, mask, frames, export.fps, label, str(path), channels)
 
 
-@reader_options(**DEPTH_OPTION_RULES)
+@reader_options(retired=RETIRED_DEPTH_OPTIONS)
 def read_mediapipe(
     path: str | Path,
     *,
+    channels: Channels = "xyz",
     coordinates: Literal["world", "depth"] = "world",
     hands: Literal["scaled", "missing"] = "scaled",
-    depth: str | Path | None = None,
-    intrinsics: Any = None,
-    depth_scale: float = 0.001,
-    body_window: int = 5,
-    hand_window: int = 5,
-    body_rule: str = "median",
-    hand_rule: str = "min",
+    depth: LiftOptions | None = None,
     class_names: tuple[str, ...] | list[str] = (),
     labels: dict[str, str] | None = None,
 ) -> SourceData:
     """Holistic ``.npz`` exports (a file or a directory of them, one sequence each) as a lazy ``wholebody``
-    stream (M=1). Depth options as in ``read_openpose`` (used with ``coordinates="depth"``)."""
+    stream (M=1). ``depth`` as in ``read_openpose`` (used with ``coordinates="depth"``); 2D ``channels``
+    read the image landmarks (module docstring)."""
     root, files, single = source_files(path, (".npz",), "no .npz exports in the directory")
-    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
+    if channels != "xyz" and coordinates == "depth":
+        raise OptionError("coordinates", coordinates, f"'world' (unused) with channels '{channels}': 2D channels "
+                          "keep the image landmarks, depth lifts them to 3D (channels: xyz)")
+    source = check_depth(depth, channels)
     class_names, labels = check_labels(class_names, labels)
 
     def read_sequence(file: Path, depth_key: str | None, label: int) -> Sequence:
-        return mediapipe_sequence(file, coordinates=coordinates, hands=hands, depth=source, depth_key=depth_key, label=label)
+        return mediapipe_sequence(file, coordinates=coordinates, hands=hands, depth=source, depth_key=depth_key,
+                                  channels=channels, label=label)
 
-    return wholebody_batch("mediapipe", root, files, single, class_names, labels, read_sequence,
-                           note=f" (coordinates={coordinates})")
+    note = f" (coordinates={coordinates})" if channels == "xyz" else f" (image landmarks, channels={channels})"
+    return wholebody_batch("mediapipe", root, files, single, class_names, labels, read_sequence, note=note,
+                           channels=channels)

@@ -50,7 +50,8 @@ from data_tools.readers.common import (
 
 NUM_JOINTS = 25
 FPS = 30.0
-_NAME = re.compile(r"S(\d{3})C(\d{3})P(\d{3})R(\d{3})A(\d{3})")
+# An NTU sample name SsssCcccPpppRrrrAaaa (setup, camera, performer, replication, action); PYSKL names use it too.
+NTU_NAME = re.compile(r"S(\d{3})C(\d{3})P(\d{3})R(\d{3})A(\d{3})")
 _BODY_FIELDS = 10
 _JOINT_FIELDS = 12
 
@@ -119,7 +120,7 @@ class NtuName:
 
 def parse_ntu_name(name: str) -> NtuName:
     """Setup, camera, performer, replication and action from a sample name or file name."""
-    match = _NAME.search(Path(name).name)
+    match = NTU_NAME.search(Path(name).name)
     if match is None:
         raise ReadError(name, "file name", "expected an NTU sample name SsssCcccPpppRrrrAaaa (e.g. S001C002P003R002A013)")
     setup, camera, subject, replication, action = (int(group) for group in match.groups())
@@ -337,7 +338,7 @@ def read_missing_list(path: str | Path) -> frozenset[str]:
     names = set()
     for line in lines:
         token = line.strip()
-        if _NAME.fullmatch(token):
+        if NTU_NAME.fullmatch(token):
             names.add(token)
     if not names:
         raise ReadError(path, "", "no sample names (SsssCcccPpppRrrrAaaa) found in the missing-skeleton list")

@@ -12,7 +12,9 @@ inferred as the midpoint of the hips (COCO-18 has no mid-hip); hands: ``OPENPOSE
 Coordinates: ``pose_keypoints_3d`` (x, y, z, score per point) when present, times ``scale_3d`` (OpenPose
 writes them in the units of its camera calibration, so the factor must be given: 0.001 for millimetres).
 ``pose_keypoints_2d`` (pixels) become 3D only through ``data_tools.lift`` with depth images
-(options ``depth``, ``intrinsics``); a 2D-only source without them is an error. ``variant`` forces one.
+(option ``depth``, a ``LiftOptions``); a 2D-only source without them is an error. ``variant`` forces one.
+``channels="xy"`` / ``"xy_score"`` keep ``pose_keypoints_2d`` as pixels instead (with the OpenPose score as
+the third channel for ``xy_score``; the inferred COCO-18 pelvis takes the smaller hip score).
 
 A malformed frame file costs only itself: in a batch read it is listed in ``SourceData.failures`` by
 file name and the clip keeps it as a frame where nobody was detected (every joint missing), as long as
@@ -36,8 +38,10 @@ import numpy as np
 
 from jaxshift.dataset import Sequence
 
+from data_tools.lift import LiftOptions
 from data_tools.readers.common import (
     POSITIVE,
+    OptionError,
     ReadError,
     SourceData,
     load_json,
@@ -47,17 +51,18 @@ from data_tools.readers.common import (
 )
 from data_tools.readers.keypoints import (
     BODY_SIZE,
-    DEPTH_OPTION_RULES,
     LEFT_HIP,
     PELVIS,
+    RETIRED_DEPTH_OPTIONS,
     RIGHT_HIP,
-    DepthSource,
+    Channels,
     assemble_wholebody,
+    check_depth,
     check_labels,
-    depth_source,
     fill_midpoint,
     lift_wholebody,
     need_depth,
+    planar_joints,
     track_main_person,
     wholebody_batch,
     wholebody_sequence,
@@ -66,11 +71,12 @@ from data_tools.readers.keypoints import (
 BODY_POINTS = {"body25": 25, "coco18": 18}
 HAND_POINTS = 21
 # jaxshift body order -> source index; -1 = inferred (COCO-18 pelvis = midpoint of the hips).
-_BODY_INDEX = {
+BODY_INDEX = {
     "body25": tuple(range(BODY_SIZE)),
     "coco18": (0, 1, 2, 3, 4, 5, 6, 7, -1, 8, 9, 10, 11, 12, 13),
 }
-_FRAME_NUMBER = re.compile(r"(\d+)(?:_keypoints)?\.json$")
+# The frame number in a file name ``..._<n>_keypoints.json`` (also what the live follower orders by).
+FRAME_NUMBER = re.compile(r"(\d+)(?:_keypoints)?\.json$")
 _PARTS = ("pose", "hand_left", "hand_right")
 
 
@@ -155,7 +161,7 @@ def sequence_frames(directory: Path) -> list[tuple[int, Path]]:
     files = [file for file in directory.iterdir() if file.suffix == ".json" and file.is_file()]
     if not files:
         raise ReadError(directory, "", "no OpenPose .json frames in the directory")
-    numbers = [_FRAME_NUMBER.search(file.name) for file in files]
+    numbers = [FRAME_NUMBER.search(file.name) for file in files]
     if all(numbers):
         frames = sorted((int(match.group(1)), file) for match, file in zip(numbers, files))  # type: ignore[union-attr]
         for (first, file), (second, other) in zip(frames, frames[1:]):
@@ -170,8 +176,9 @@ def openpose_sequence(
     *,
     variant: Literal["auto", "2d", "3d"] = "auto",
     body: Literal["auto", "body25", "coco18"] = "auto",
-    depth: DepthSource | None = None,
+    depth: LiftOptions | None = None,
     depth_key: str | None = None,
+    channels: str = "xyz",
     scale_3d: float | None = None,
     min_confidence: float = 0.0,
     fps: float | None = None,
@@ -179,7 +186,7 @@ def openpose_sequence(
     label: int = -1,
     bad_frames: list[tuple[str, str]] | None = None,
 ) -> Sequence:
-    """One directory of OpenPose frames -> a ``wholebody`` Sequence (M=1, the main person).
+    """One directory of OpenPose frames -> a ``wholebody`` Sequence (M=1, the main person) of ``channels``.
 
     bad_frames: None raises the ReadError of the first malformed frame; a list receives (file, message)
     for each malformed frame instead, and the clip keeps that frame with every joint missing (a clip with
@@ -190,7 +197,7 @@ def openpose_sequence(
     bad: list[tuple[str, str]] = []
     try:
         sequence = _read_clip(directory, numbered, bad if bad_frames is not None else None, variant, body,
-                              depth, depth_key, scale_3d, min_confidence, fps, gate, label)
+                              depth, depth_key, channels, scale_3d, min_confidence, fps, gate, label)
     except ReadError:
         if bad_frames is not None:
             bad_frames.extend(bad)
@@ -208,8 +215,9 @@ def _read_clip(
     bad: list[tuple[str, str]] | None,
     variant: str,
     body: str,
-    depth: DepthSource | None,
+    depth: LiftOptions | None,
     depth_key: str | None,
+    channels: str,
     scale_3d: float | None,
     min_confidence: float,
     fps: float | None,
@@ -220,7 +228,7 @@ def _read_clip(
     and read as a frame without people."""
     frames = [_frame_or_empty(file, bad) for _, file in numbered]
     body = _body_format(frames, body)
-    use_3d = _use_3d(frames, variant)
+    use_3d = _use_3d(frames, variant) if channels == "xyz" else _planar(frames, variant, channels, directory)
     dims = "3d" if use_3d else "2d"
     for index, frame in enumerate(frames):
         for person_index, person in enumerate(frame.people):
@@ -237,7 +245,7 @@ def _read_clip(
             directory, "", "has pose_keypoints_3d, whose unit is that of the OpenPose camera calibration; set "
             "the reader option scale_3d (0.001 when the calibration was in millimetres)"
         )
-    if not use_3d and depth is None:
+    if not use_3d and channels == "xyz" and depth is None:
         raise need_depth(directory, "these OpenPose keypoints (pose_keypoints_2d)")
 
     def body_of(person: OpenPosePerson) -> tuple[np.ndarray, np.ndarray]:
@@ -253,34 +261,42 @@ def _read_clip(
     )
     width = 3 if use_3d else 2
     num_frames = len(frames)
-    body_points = np.zeros((num_frames, BODY_SIZE, width))
-    body_valid = np.zeros((num_frames, BODY_SIZE), dtype=bool)
-    hands = {side: (np.zeros((num_frames, HAND_POINTS, width)), np.zeros((num_frames, HAND_POINTS), dtype=bool))
-             for side in ("left", "right")}
+    # Rows are OpenPose's own (coordinates, then the score), so one assembly carries both.
+    body_rows = np.zeros((num_frames, BODY_SIZE, width + 1))
+    body_read = np.zeros((num_frames, BODY_SIZE), dtype=bool)
+    hands = {side: np.zeros((num_frames, HAND_POINTS, width + 1)) for side in ("left", "right")}
+    hands_read = {side: np.zeros((num_frames, HAND_POINTS), dtype=bool) for side in ("left", "right")}
     for frame_index, (frame, person_index) in enumerate(zip(frames, main)):
         if person_index < 0:
             continue
         person = frame.people[person_index]
         pose = getattr(person, f"pose_{dims}")
         if pose is not None:
-            for target, source in enumerate(_BODY_INDEX[body]):
+            for target, source in enumerate(BODY_INDEX[body]):
                 if source >= 0:
-                    body_points[frame_index, target] = pose[source, :width]
-                    body_valid[frame_index, target] = pose[source, -1] > min_confidence
+                    body_rows[frame_index, target] = pose[source]
+                    body_read[frame_index, target] = True
         for side in ("left", "right"):
             hand = getattr(person, f"hand_{side}_{dims}")
             if hand is not None:
-                hands[side][0][frame_index] = hand[:, :width]
-                hands[side][1][frame_index] = hand[:, -1] > min_confidence
-    points, valid = assemble_wholebody(body_points, body_valid, *hands["left"], *hands["right"])
+                hands[side][frame_index] = hand
+                hands_read[side][frame_index] = True
+    rows, read = assemble_wholebody(body_rows, body_read, hands["left"], hands_read["left"],
+                                    hands["right"], hands_read["right"])
+    points, score = rows[..., :width], rows[..., -1].copy()
+    valid = read & (score > min_confidence)
     if use_3d:
         joints = points * float(scale_3d)  # type: ignore[arg-type]
-    else:
+    elif channels == "xyz":
         joints, valid = lift_wholebody(points, valid, depth, depth_key, str(directory))  # type: ignore[arg-type]
+    else:
+        joints = points
     if body == "coco18":
-        fill_midpoint(joints, valid, PELVIS, RIGHT_HIP, LEFT_HIP)
+        fill_midpoint(joints, valid, PELVIS, RIGHT_HIP, LEFT_HIP, score)
+    if channels != "xyz":
+        joints = planar_joints(joints, score, channels)
     numbers = np.array([number for number, _ in numbered], dtype=np.float64)
-    return wholebody_sequence(directory.name, joints, valid, numbers, fps, label, str(directory))
+    return wholebody_sequence(directory.name, joints, valid, numbers, fps, label, str(directory), channels)
 
 
 def _frame_or_empty(file: Path, bad: list[tuple[str, str]] | None) -> OpenPoseFrame:
@@ -316,6 +332,16 @@ def _body_format(frames: list[OpenPoseFrame], body: str) -> str:
     return "body25" if count == 25 else "coco18"
 
 
+def _planar(frames: list[OpenPoseFrame], variant: str, channels: str, directory: Path) -> bool:
+    """False (the 2D keypoints are read) for 2D ``channels``, after checking that the clip has them."""
+    if variant == "3d":
+        raise ValueError(f"variant '3d' reads pose_keypoints_3d; channels '{channels}' keeps pose_keypoints_2d")
+    people = [person for frame in frames for person in frame.people]
+    if not any(person.pose_2d is not None for person in people) and any(person.pose_3d is not None for person in people):
+        raise ReadError(directory, "", f"has only pose_keypoints_3d; channels '{channels}' needs pose_keypoints_2d")
+    return False
+
+
 def _use_3d(frames: list[OpenPoseFrame], variant: str) -> bool:
     has_3d = any(person.pose_3d is not None for frame in frames for person in frame.people)
     if variant == "auto":
@@ -329,19 +355,14 @@ def _use_3d(frames: list[OpenPoseFrame], variant: str) -> bool:
     raise ValueError(f"variant must be 'auto', '2d' or '3d', got {variant!r}")
 
 
-@reader_options(**DEPTH_OPTION_RULES, scale_3d=POSITIVE, fps=POSITIVE, gate=POSITIVE)
+@reader_options(retired=RETIRED_DEPTH_OPTIONS, scale_3d=POSITIVE, fps=POSITIVE, gate=POSITIVE)
 def read_openpose(
     path: str | Path,
     *,
     variant: Literal["auto", "2d", "3d"] = "auto",
     body: Literal["auto", "body25", "coco18"] = "auto",
-    depth: str | Path | None = None,
-    intrinsics: Any = None,
-    depth_scale: float = 0.001,
-    body_window: int = 5,
-    hand_window: int = 5,
-    body_rule: str = "median",
-    hand_rule: str = "min",
+    channels: Channels = "xyz",
+    depth: LiftOptions | None = None,
     scale_3d: float | None = None,
     min_confidence: float = 0.0,
     fps: float | None = None,
@@ -352,12 +373,17 @@ def read_openpose(
     """OpenPose JSON sequences as a lazy ``wholebody`` stream (M=1).
 
     path: a directory of frames (one sequence) or a directory of such directories (one sequence each).
-    depth, intrinsics (cx, cy, fx, fy), depth_scale, *_window, *_rule: how 2D keypoints are lifted
-    (``data_tools.lift``); with several sequences the depth for sequence X is ``depth/X.npy`` or ``depth/X/``.
+    channels: "xyz" (3D: pose_keypoints_3d, or 2D lifted with ``depth``), "xy" (pixels) or "xy_score"
+    (pixels and the OpenPose score); 2D channels read pose_keypoints_2d and take no depth.
+    depth: how 2D keypoints are lifted (``data_tools.lift.LiftOptions``; a YAML mapping
+    ``{images, intrinsics, scale, body_window, hand_window, body_rule, hand_rule}``); with several
+    sequences the depth images of sequence X are ``images/X.npy`` or ``images/X/``.
     labels: sequence name -> class name (one of ``class_names``); sequences without one get label -1.
     """
     root = require_dir(path, "OpenPose JSON frames (or of sequence directories)")
-    source = depth_source(depth, intrinsics, depth_scale, body_window, hand_window, body_rule, hand_rule)
+    if variant == "3d" and channels != "xyz":
+        raise OptionError("channels", channels, "'xyz' with variant '3d' (2D channels read pose_keypoints_2d)")
+    source = check_depth(depth, channels)
     class_names, labels = check_labels(class_names, labels)
     if any(file.suffix == ".json" for file in root.iterdir()):
         directories, single = [root], True
@@ -369,10 +395,10 @@ def read_openpose(
 
     def read_sequence(directory: Path, depth_key: str | None, label: int) -> Sequence:
         return openpose_sequence(
-            directory, variant=variant, body=body, depth=source, depth_key=depth_key,
+            directory, variant=variant, body=body, depth=source, depth_key=depth_key, channels=channels,
             scale_3d=scale_3d, min_confidence=min_confidence, fps=fps, gate=gate, label=label,
             bad_frames=failures,
         )
 
     return wholebody_batch("openpose", root, directories, single, class_names, labels, read_sequence,
-                           name_of=lambda directory: directory.name, failures=failures)
+                           name_of=lambda directory: directory.name, failures=failures, channels=channels)

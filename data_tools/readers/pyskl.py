@@ -6,16 +6,21 @@ Format (what ``PoseDataset`` loads)::
      "annotations": [{"frame_dir": str, "label": int, "total_frames": T,
                       "keypoint": (M, T, V, C) float, "keypoint_score": (M, T, V) float (optional), ...}]}
 
-Reading: C must be 3 (3D joints; 2D annotations would need depth images, which a pickle does not carry,
-so they are an error). A joint is missing where its score is 0, its coordinates are all 0 (PYSKL's
-padding) or NaN; an infinite value is an error. The layout is the option ``layout`` or, when only one
+Reading: the option ``channels`` says what the keypoints are: ``xyz`` (C=3, 3D joints), ``xy`` (C=2,
+2D keypoints kept as they are) or ``xy_score`` (C=2 plus ``keypoint_score`` as the third channel); by
+default the pickle's own ``jaxshift.channels`` (which ``write_pyskl`` adds), else ``xyz`` for C=3, and a
+C=2 pickle without it must say which (a pickle carries no depth images to lift 2D to 3D). A joint is
+missing where its score is 0, its coordinates are all 0 (PYSKL's padding) or NaN; an infinite value is
+an error. The layout is the option ``layout`` or, when only one
 jaxshift layout has V joints, that one. Split ``NAME_train`` / ``NAME_val`` / ``NAME_test`` becomes split
 NAME with that subset (``train`` alone -> split ``default``; ``train1`` -> split ``split1``); other keys are
 listed in ``SourceData.skipped``. Metadata comes from the annotation's ``subject``/``camera``/``setup``/
 ``replication`` keys (which ``write_pyskl`` adds), else from an NTU name in ``frame_dir``, else -1.
 
 Writing (``write_pyskl``): missing joints become 0 with keypoint_score 0, so a round trip keeps the mask;
-a ``jaxshift`` top-level key keeps layout and class names (PYSKL ignores keys it does not know).
+2D datasets are written as PYSKL's 2D pickles (C=2, ``keypoint_score`` the score channel of ``xy_score``,
+else 1 where observed); a ``jaxshift`` top-level key keeps layout, class names and channels (PYSKL
+ignores keys it does not know).
 
 The pickle is read with an unpickler that only builds numpy arrays and plain containers: a pickle
 can run arbitrary code when loaded, and an annotation file needs none.
@@ -28,11 +33,11 @@ import io
 import pickle
 import re
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Literal
 
 import numpy as np
 
-from jaxshift.dataset import META_FIELDS, DatasetInfo, Sequence, open_dataset
+from jaxshift.dataset import CHANNELS, META_FIELDS, DatasetInfo, Sequence, open_dataset
 from jaxshift.files import atomic_write
 from jaxshift.skeleton import LAYOUTS, get_layout
 
@@ -47,7 +52,7 @@ from data_tools.readers.common import (
     reader_options,
     reader_sequence,
 )
-from data_tools.readers.ntu import _NAME as _NTU_NAME
+from data_tools.readers.ntu import NTU_NAME
 
 _ALLOWED_GLOBALS = {
     ("numpy", "ndarray"),
@@ -114,9 +119,16 @@ def _integer(value: Any) -> int | None:
 
 
 def pyskl_sequence(
-    path: Path, index: int, annotation: Any, layout: str, num_persons: int, num_classes: int, fps: float | None
+    path: Path,
+    index: int,
+    annotation: Any,
+    layout: str,
+    num_persons: int,
+    num_classes: int,
+    fps: float | None,
+    channels: str = "xyz",
 ) -> Sequence:
-    """Annotation ``index`` of the pickle at ``path`` -> Sequence (T, num_persons, V, 3)."""
+    """Annotation ``index`` of the pickle at ``path`` -> Sequence (T, num_persons, V, C) of ``channels``."""
     where = f"annotations[{index}]"
     if not isinstance(annotation, dict):
         raise ReadError(path, where, "expected a dict with frame_dir, label, keypoint")
@@ -130,12 +142,15 @@ def pyskl_sequence(
     keypoint = annotation.get("keypoint")
     if not isinstance(keypoint, np.ndarray) or keypoint.ndim != 4:
         raise ReadError(path, f"{where}.keypoint", "expected an (M, T, V, C) array")
-    persons, frames, joints, channels = keypoint.shape
-    if channels == 2:
-        raise ReadError(path, f"{where}.keypoint", "has 2D keypoints (C=2); jaxshift needs 3D joints, and a PYSKL "
-                        "pickle carries no depth images to lift them (see data_tools.lift)")
-    if channels != 3:
-        raise ReadError(path, f"{where}.keypoint", f"expected C=3 (x, y, z), got C={channels}")
+    persons, frames, joints, width = keypoint.shape
+    expected_width = 3 if channels == "xyz" else 2
+    if width != expected_width:
+        if width == 2:
+            hint = ("has 2D keypoints (C=2): read them with the reader option channels: xy (or xy_score, with "
+                    "keypoint_score); a PYSKL pickle carries no depth images to lift them to 3D")
+        else:
+            hint = f"expected C={expected_width} for channels '{channels}', got C={width}"
+        raise ReadError(path, f"{where}.keypoint", hint)
     expected_joints = get_layout(layout).num_joints
     if joints != expected_joints:
         raise ReadError(path, f"{where}.keypoint", f"expected V={expected_joints} (layout '{layout}'), got V={joints}")
@@ -152,22 +167,27 @@ def pyskl_sequence(
         raise ReadError(path, f"{where} frame {frame}", "infinite coordinate; expected finite numbers (0 or NaN for missing)")
     mask = np.isfinite(values).all(axis=-1) & np.any(values != 0.0, axis=-1)
     score = annotation.get("keypoint_score")
+    if score is None and channels == "xy_score":
+        raise ReadError(path, f"{where}.keypoint_score", "missing; channels 'xy_score' takes the score channel from it")
     if score is not None:
         if not isinstance(score, np.ndarray) or score.shape != keypoint.shape[:3]:
             raise ReadError(path, f"{where}.keypoint_score", f"expected shape {keypoint.shape[:3]}")
         if not _numeric(score):
             raise ReadError(path, f"{where}.keypoint_score", f"expected numbers, got dtype {score.dtype}")
-        mask &= np.nan_to_num(score.astype(np.float64), nan=0.0) > 0
+        score = np.nan_to_num(score.astype(np.float64), nan=0.0)
+        mask &= score > 0
+        if channels == "xy_score":
+            values = np.concatenate([values, score[..., None]], axis=-1)
     if persons > num_persons:
         extra = mask[num_persons:].any(axis=(1, 2))
         if extra.any():
             raise ReadError(path, where, f"has {persons} persons with joints; the dataset keeps {num_persons} (option max_persons)")
         values, mask, persons = values[:num_persons], mask[:num_persons], num_persons
-    padded = np.zeros((num_persons, frames, joints, 3))
+    padded = np.zeros((num_persons, frames, joints, len(CHANNELS[channels])))
     padded_mask = np.zeros((num_persons, frames, joints), dtype=bool)
     padded[:persons], padded_mask[:persons] = values, mask
     meta = {name: -1 for name in META_FIELDS}
-    match = _NTU_NAME.search(frame_dir)
+    match = NTU_NAME.search(frame_dir)
     if match:
         setup, camera, subject, replication, _ = (int(group) for group in match.groups())
         meta.update(setup=setup, camera=camera, subject=subject, replication=replication)
@@ -199,6 +219,7 @@ def pyskl_sequence(
         frame_time=frame_time,
         label=label,
         source_file=str(source_file),
+        channels=channels,
         **meta,
     )
 
@@ -226,6 +247,7 @@ def _convert_splits(path: Path, split: dict[str, Any]) -> tuple[dict[str, dict[s
 def read_pyskl(
     path: str | Path,
     *,
+    channels: Literal["xyz", "xy", "xy_score"] | None = None,
     layout: str | None = None,
     max_persons: int | None = None,
     class_names: tuple[str, ...] | list[str] | None = None,
@@ -237,6 +259,8 @@ def read_pyskl(
     max_persons: the M of the dataset (default: the largest M in the file; fewer persons are padded as missing).
     class_names / label_map: the class names (a ``jaxshift`` key written by ``write_pyskl`` also provides
     them); without any, the names are "class_0" .. "class_<max label>".
+    channels: xyz, xy or xy_score (module docstring); None: the pickle's ``jaxshift.channels``, else xyz
+    for C=3 keypoints (C=2 ones must be told).
     """
     path = Path(path)
     document = load_annotation_pickle(path)
@@ -255,6 +279,14 @@ def read_pyskl(
     if stored_persons is None or stored_persons < 0:
         raise ReadError(path, "jaxshift.num_persons", f"is {stored.get('num_persons')!r:.40}; expected an integer >= 1")
     num_persons = max_persons or stored_persons or max(shape[0] for shape in shapes)
+    channels = channels or stored.get("channels")
+    if channels is None:
+        if max(shape[3] for shape in shapes) == 2:
+            raise ReadError(path, "annotations", "has 2D keypoints (C=2); say what they are with the reader option "
+                            "channels: xy (the keypoints) or xy_score (with keypoint_score as a third channel)")
+        channels = "xyz"
+    if channels not in CHANNELS:
+        raise ReadError(path, "jaxshift.channels", f"is {channels!r:.40}; expected one of {', '.join(CHANNELS)}")
     if label_map is not None:
         names = read_class_names(label_map)
     elif class_names is not None:
@@ -270,10 +302,10 @@ def read_pyskl(
     failures: list[tuple[str, str]] = []
 
     def read_one(index: int) -> Sequence:
-        return pyskl_sequence(path, index, annotations[index], layout, num_persons, len(names), fps)
+        return pyskl_sequence(path, index, annotations[index], layout, num_persons, len(names), fps, channels)
 
     info = DatasetInfo(layout=layout, num_persons=num_persons, class_names=names,
-                       source=str(stored.get("source") or f"data_tools.readers.pyskl: {path}"))
+                       source=str(stored.get("source") or f"data_tools.readers.pyskl: {path}"), channels=channels)
     sequences = collect(range(len(annotations)), read_one, failures, name=lambda index: f"{path}[{index}]")
     return SourceData(info=info, sequences=sequences, failures=failures, skipped=skipped, splits=splits)
 
@@ -293,12 +325,15 @@ def write_pyskl(
     annotations = []
     for sequence in sequences:
         keypoint = np.where(sequence.mask[..., None], sequence.joints, 0.0).astype(np.float32)
+        score = sequence.mask.astype(np.float32)
+        if sequence.channels == "xy_score":
+            keypoint, score = keypoint[..., :2], np.where(sequence.mask, keypoint[..., 2], 0.0).astype(np.float32)
         annotations.append({
             "frame_dir": sequence.sample_id,
             "label": int(sequence.label),
             "total_frames": sequence.num_frames,
             "keypoint": keypoint.transpose(1, 0, 2, 3).copy(),
-            "keypoint_score": sequence.mask.transpose(1, 0, 2).astype(np.float32),
+            "keypoint_score": score.transpose(1, 0, 2).copy(),
             "frame_time": sequence.frame_time.astype(np.float64),
             "source_file": sequence.source_file,
             **{name: int(getattr(sequence, name)) for name in META_FIELDS},
@@ -312,7 +347,7 @@ def write_pyskl(
         "split": split_lists,
         "annotations": annotations,
         "jaxshift": {"layout": info.layout, "num_persons": info.num_persons,
-                     "class_names": list(info.class_names), "source": info.source},
+                     "class_names": list(info.class_names), "source": info.source, "channels": info.channels},
     }
     with atomic_write(path) as partial, open(partial, "wb") as handle:
         pickle.dump(document, handle, protocol=4)
