@@ -285,15 +285,26 @@ def worker_main(side: str, threads: int) -> int:
     return 0
 
 
+def _worker_start(cpus: set[int]) -> None:
+    """In the worker, before it runs Python: its CPUs, and (Linux) a SIGTERM when the parent dies, so a
+    killed benchmark leaves no worker computing on."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, cpus)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 class Worker:
     """A worker process and its request/reply pipe."""
 
     def __init__(self, side: str, threads: int, cpus: set[int]) -> None:
         self.side = side
         command = [sys.executable, "-m", "experiments.side_by_side", "--worker", side, "--threads", str(threads)]
-        pin = (lambda: os.sched_setaffinity(0, cpus)) if hasattr(os, "sched_setaffinity") else None
         self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                        preexec_fn=pin)
+                                        preexec_fn=lambda: _worker_start(cpus))
         self.info = self.request(op="hello")
 
     @property
