@@ -419,3 +419,48 @@ def test_ensemble_config_errors(change, message) -> None:
     } | change
     with pytest.raises(ConfigError, match=message):
         build(fusion_search.FusionSearchConfig, config)
+
+
+# ----------------------------------------------------------------------------------------------
+# Coverage-weighted fusion
+
+
+def _coverage_world() -> tuple[list[Scores], list[dict[str, float]]]:
+    """Three networks over 4 samples: 'a' sees s0-s2, 'b' sees s1-s2, 'c' sees s2; s3 is seen by none."""
+    names = ("a", "b", "c")
+    classes = ("x", "y")
+    table = {
+        "a": {"s0": [0.9, 0.1], "s1": [0.6, 0.4], "s2": [0.55, 0.45]},
+        "b": {"s1": [0.2, 0.8], "s2": [0.3, 0.7]},
+        "c": {"s2": [0.0, 1.0]},
+    }
+    labels = {"s0": 0, "s1": 1, "s2": 1}
+    scores = [Scores(np.array(list(table[n])), np.array([labels[s] for s in table[n]]),
+                     np.array(list(table[n].values()), np.float32), classes, n) for n in names]
+    coverage = [{"s0": 1.0, "s1": 0.5, "s2": 1.0}, {"s1": 1.0, "s2": 0.25}, {"s2": 0.1}]
+    return scores, coverage
+
+
+def test_coverage_fusion_weights_each_network_by_what_it_saw() -> None:
+    assert fusion.sample_coverage(np.array([[[True, False]], [[True, True]]])) == 0.75
+    filled = np.array([[[False, False]], [[True, False]]])
+    assert fusion.sample_coverage(np.array([[[True, False]], [[True, True]]]), filled) == 0.5
+    scores, coverage = _coverage_world()
+    cases = fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2", "s3"], labels=np.array([0, 1, 1, 0]))
+    np.testing.assert_array_equal(cases.decided, [True, True, True, False])
+    fused = fusion.coverage_fuse(cases, (0.5, 0.5, 0.0))
+    assert fused.sample_ids.tolist() == ["s0", "s1", "s2"]
+    # s1: a 0.5*0.5*[0.6, 0.4] + b 0.5*1*[0.2, 0.8] = [0.25, 0.5]; s2: [0.275 + 0.0375, 0.225 + 0.0875]
+    np.testing.assert_allclose(fused.scores, [[0.45, 0.05], [0.25, 0.5], [0.3125, 0.3125]], rtol=1e-6)
+    result = fusion.coverage_search(cases, step=0.5)
+    assert result.num_samples == 3 and result.best_top1 == 1.0
+
+
+def test_coverage_fusion_refuses_what_it_cannot_weigh() -> None:
+    scores, coverage = _coverage_world()
+    with pytest.raises(FusionError, match="'b' has no coverage for 1"):
+        fusion.coverage_cases(scores, [coverage[0], {"s1": 1.0}, coverage[2]])
+    with pytest.raises(FusionError, match="within"):
+        fusion.coverage_cases(scores, [coverage[0], coverage[1], {"s2": 1.5}])
+    with pytest.raises(FusionError, match="labels of 'a' disagree"):
+        fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2"], labels=np.array([1, 1, 1]))

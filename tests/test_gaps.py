@@ -115,3 +115,86 @@ def test_bad_settings_and_times_are_refused() -> None:
     with pytest.raises(ValueError, match="sample 's7': frame_time must increase"):
         fill_gaps(sequence, WHOLEBODY, GapConfig(max_gap=1))
     assert dataclasses.replace(GapConfig(max_gap=3), max_hand_gap=None).hand_gap == 3
+
+
+# ------------------------------------------------------------------ in preprocessing and the build
+
+
+def _lost_hand_sequence(sample_id: str = "s") -> tuple:
+    """A wholebody recording whose left hand is lost in frames 1-4 of 6 (2 complete frames only)."""
+    truth, mask = _wholebody_with_rigid_hand(6)
+    hand = list(WHOLEBODY.groups["left_hand"])
+    mask[1:5, 0, hand] = False
+    return make_sequence(sample_id, truth, mask, np.arange(6) / 10.0, label=0, subject=1), hand
+
+
+def test_preprocess_fills_first_and_carries_the_filled_flags_to_the_sample() -> None:
+    from jaxshift.preprocess import InvalidSequence, PreprocessConfig, preprocess
+
+    sequence, _ = _lost_hand_sequence()
+    with pytest.raises(InvalidSequence, match="2 of 6 frames have a complete 'left_hand' group"):
+        preprocess(sequence, WHOLEBODY, "left_hand", PreprocessConfig(num_frames=11))
+    sample = preprocess(sequence, WHOLEBODY, "left_hand", PreprocessConfig(num_frames=11, gaps=GapConfig(max_gap=4)))
+    assert sample.mask.all()
+    # 11 output frames over 6 inputs: frames 0 and 10 are inputs 0 and 5 (measured); 1 lies between
+    # inputs 0 and 1, where input 1 was filled, so it is flagged; 2..8 lie within filled inputs.
+    frames_flagged = sample.filled[:, 0].all(axis=-1)
+    np.testing.assert_array_equal(frames_flagged, [False] + [True] * 9 + [False])
+    plain = preprocess(make_sequence("c", *_wholebody_with_rigid_hand(6), np.arange(6) / 10.0), WHOLEBODY,
+                       "left_hand", PreprocessConfig(num_frames=11, gaps=GapConfig(max_gap=4)))
+    assert not plain.filled.any()  # nothing to fill: nothing flagged
+
+
+def test_partial_samples_keep_their_missing_joints_missing() -> None:
+    from jaxshift.preprocess import InvalidSequence, PreprocessConfig, preprocess
+
+    truth, mask = _wholebody_with_rigid_hand(6)
+    hand = list(WHOLEBODY.groups["left_hand"])
+    mask[1:5, 0, hand[3:]] = False                     # the fingers are lost, the hand root stays
+    sample = preprocess(make_sequence("p", truth, mask, np.arange(6) / 10.0), WHOLEBODY, "left_hand",
+                        PreprocessConfig(num_frames=6, partial=True))
+    np.testing.assert_array_equal(sample.mask[:, 0], mask[:, 0, hand])
+    assert np.isnan(sample.joints[~sample.mask]).all() and np.isfinite(sample.joints[sample.mask]).all()
+    mask[:, 0, hand[0]] = False                        # without its origin joint a hand has no frame
+    with pytest.raises(InvalidSequence, match="0 of 6 frames show part of the 'left_hand' group"):
+        preprocess(make_sequence("p", truth, mask, np.arange(6) / 10.0), WHOLEBODY, "left_hand",
+                   PreprocessConfig(num_frames=6, partial=True))
+
+
+def test_the_build_records_gaps_and_stores_the_flags(tmp_path) -> None:
+    from data_tools.build import BuildConfig, SourceConfig, build_datasets
+    from jaxshift.config import build
+    from jaxshift.data import load_subset
+    from jaxshift.dataset import DatasetInfo, open_dataset, write_dataset
+    from jaxshift.preprocess import PreprocessConfig
+
+    lost, _ = _lost_hand_sequence("lost")
+    truth, mask = _wholebody_with_rigid_hand(6)
+    whole = make_sequence("whole", truth, mask, np.arange(6) / 10.0, label=0, subject=1)
+    write_dataset(tmp_path / "raw.h5", [lost, whole], DatasetInfo("wholebody", 1, ("a",)))
+    preprocess = {"num_frames": 8, "gaps": {"max_gap": 4}}
+    config = build(BuildConfig, {"source": {"path": str(tmp_path / "raw.h5")}, "output": str(tmp_path / "{group}.h5"),
+                                 "groups": ["left_hand", "body"], "preprocess": preprocess,
+                                 "splits": {"s": {"kind": "leave_subjects_out", "train_subjects": [1]}}})
+    build_datasets(config, show_progress=False)
+    with open_dataset(tmp_path / "left_hand.h5") as dataset:
+        # The live recogniser builds its PreprocessConfig from this record, so it fills the same gaps.
+        assert build(PreprocessConfig, dataset.info.preprocess) == config.preprocess
+        samples = {s.sample_id: s for s in dataset}
+        assert samples["lost"].filled.any() and not samples["whole"].filled.any()
+        arrays = load_subset(dataset, "s", "train", validity_channel=True)
+        assert arrays.x.shape[-1] == 4 and (arrays.x[..., 3] == 1).all()
+    with open_dataset(tmp_path / "body.h5") as dataset:
+        assert "filled" not in dataset._file() or not any(s.filled.any() for s in dataset)
+
+
+def test_files_without_filled_flags_read_as_nothing_filled(tmp_path) -> None:
+    from jaxshift.dataset import DatasetInfo, open_dataset, write_dataset
+
+    truth, mask = _wholebody_with_rigid_hand(4)
+    write_dataset(tmp_path / "old.h5", [make_sequence("s", truth, mask)], DatasetInfo("wholebody", 1, ("a",)))
+    with open_dataset(tmp_path / "old.h5") as dataset:
+        sequence = dataset.sequence(0)
+    assert sequence.filled is None and sequence.filled_mask.shape == mask.shape and not sequence.filled_mask.any()
+    with pytest.raises(ValueError, match="filled must be"):
+        dataclasses.replace(sequence, filled=np.zeros((1, 1, 39), bool))
