@@ -13,8 +13,10 @@ of the latest frames (a number of frames or of seconds). On every frame the wind
 sequence and each network's joint group goes through :func:`jaxshift.preprocess.preprocess` with the
 :class:`~jaxshift.preprocess.PreprocessConfig` the training data was built with (the complete-frame
 rule, resampling to the network's T, the body frame, the group cut), so a group is valid in the
-window exactly when ``data_tools.build`` would have kept it as a sample. The valid groups' networks
-are scored and combined as the config says:
+window exactly when ``data_tools.build`` would have kept it as a sample. Each valid group's sample
+is fed to its network as the training loader fed it (the input stream and the validity channel the
+checkpoint records, ``jaxshift.skeleton.input_stream``, ``jaxshift.data.with_validity``), and the
+scores are combined as the config says:
 
 * ``single``: one network; its group invalid -> ``unknown``.
 * ``body_hands``: weighted sum of a body and a hands network; either invalid -> ``unknown`` (the
@@ -48,13 +50,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import model
+from jaxshift import checkpoint, model
 from jaxshift.config import load_yaml
+from jaxshift.data import with_validity
 from jaxshift.dataset import make_sequence
+from jaxshift.evaluate import checkpoint_stream, checkpoint_validity_channel
 from jaxshift.fusion import HandRuleWeights, check_weights
 from jaxshift.preprocess import PreprocessConfig, PreprocessError, group_layout, preprocess
 from jaxshift.realtime import EnsembleDecider, Network, decide
-from jaxshift.skeleton import get_layout
+from jaxshift.skeleton import get_layout, input_stream
 
 WHOLEBODY = get_layout("wholebody")
 UNKNOWN = "unknown"
@@ -309,7 +313,8 @@ class Recogniser:
     """Compiled networks and the rules of one recognition config; :meth:`stream` gives each source
     its own window, :meth:`push` feeds a default one.
 
-    networks: already loaded networks by name (else each is loaded from its checkpoint).
+    networks: already loaded networks by name, fed joint coordinates without a validity channel
+        (else each is loaded from its checkpoint, which records its input stream and channels).
     devices: where the networks run (default: JAX's default devices, a GPU when there is one).
     idle_helper_threads: passed to :class:`jaxshift.realtime.EnsembleDecider` (process-wide: it
         lowers the priority of XLA's helper threads); off unless asked.
@@ -328,13 +333,19 @@ class Recogniser:
         self.frames = config.preprocess.num_frames
         roles = config.roles()
         names = list(dict.fromkeys(roles.values()))
-        loaded = {name: networks[name] if networks is not None and name in networks
-                  else Network.load(config.networks[name]) for name in names}
+        loaded: dict[str, Network] = {}
+        # name -> (input stream, validity channel): how the training loader fed the network.
+        self.inputs: dict[str, tuple[str, bool]] = {}
+        for name in names:
+            if networks is not None and name in networks:
+                loaded[name], self.inputs[name] = networks[name], ("joint", False)
+            else:
+                loaded[name], self.inputs[name] = _load_network(config.networks[name])
         self.networks = loaded
         self.groups: dict[str, str] = {}
         class_names: tuple[str, ...] | None = None
         for name, network in loaded.items():
-            self.groups[name] = _network_group(name, network)
+            self.groups[name] = _network_group(name, network, self.inputs[name][1])
         for role, group in config.required_groups().items():
             if self.groups[roles[role]] != group:
                 raise ValueError(f"network '{roles[role]}' was trained on layout '{self.groups[roles[role]]}'; "
@@ -422,11 +433,17 @@ class Recogniser:
         except PreprocessError as error:
             # The build drops these windows too: the group is not valid in them.
             return str(error).removeprefix(f"sample '{window.sample_id}': ")
-        x = self._blank(name)
-        # (T, V, 3). Unobserved joints (a config that keeps partial frames) and further persons are
-        # zeros, as the training loader feeds them.
-        x[0, 0] = np.where(sample.mask[:, 0, :, None], sample.joints[:, 0], np.float32(0.0))
-        return x
+        config = self.networks[name].config
+        # Unobserved joints (a config that keeps partial frames) and further persons are zeros and
+        # unobserved, then the stream and validity channel follow, as the training loader makes them.
+        x = np.zeros((1, config.num_persons, self.frames, config.num_joints, 3), np.float32)
+        observed = np.zeros(x.shape[:-1], bool)
+        observed[0, 0] = sample.mask[:, 0]
+        x[0, 0] = np.where(observed[0, 0, ..., None], sample.joints[:, 0], np.float32(0.0))
+        stream, validity = self.inputs[name]
+        if stream != "joint":
+            x, observed = input_stream(x, get_layout(self.groups[name]), stream, observed, fill=0.0)
+        return with_validity(x, observed) if validity else x
 
     def model_inputs(self, window: Any) -> dict[str, np.ndarray | str]:
         """:meth:`model_input` of every network used, by name."""
@@ -469,7 +486,16 @@ class Recogniser:
         return scores[name], scores, "single", ""
 
 
-def _network_group(name: str, network: Network) -> str:
+def _load_network(path: str) -> tuple[Network, tuple[str, bool]]:
+    """A checkpoint's network and how it was fed: (input stream, validity channel)."""
+    ckpt = checkpoint.load(path)
+    names = ckpt.meta.get("class_names")
+    network = Network(checkpoint.model_config(ckpt), ckpt.params, ckpt.state,
+                      tuple(names) if names is not None else None, ckpt.meta.get("layout"))
+    return network, (checkpoint_stream(ckpt.meta), checkpoint_validity_channel(ckpt.meta))
+
+
+def _network_group(name: str, network: Network, validity: bool) -> str:
     """The wholebody joint group network ``name`` was trained on (its checkpoint's layout)."""
     if network.layout is None:
         raise ValueError(f"network '{name}': its checkpoint records no layout, so its joint group is unknown")
@@ -479,9 +505,11 @@ def _network_group(name: str, network: Network) -> str:
         known = ", ".join(["wholebody", *sorted(WHOLEBODY.groups)])
         raise ValueError(f"network '{name}' was trained on layout '{network.layout}', not a wholebody group "
                          f"({known})") from None
-    if network.config.num_joints != layout.num_joints or network.config.in_channels != 3:
+    channels = 3 + int(validity)
+    if network.config.num_joints != layout.num_joints or network.config.in_channels != channels:
         raise ValueError(f"network '{name}' has V={network.config.num_joints}, C={network.config.in_channels}; "
-                         f"group '{network.layout}' gives V={layout.num_joints}, C=3")
+                         f"group '{network.layout}' gives V={layout.num_joints}, C={channels} (x, y, z"
+                         + (", validity)" if validity else ")"))
     return network.layout
 
 

@@ -47,16 +47,19 @@ def recording(num_frames: int = 40, seed: int = 0) -> tuple[np.ndarray, np.ndarr
     return joints, mask, frame_time
 
 
-def _save_network(path: Path, group: str, seed: int) -> Path:
-    config = model.ModelConfig(num_classes=len(CLASSES), num_joints=get_layout(group).num_joints)
+def _save_network(path: Path, group: str, seed: int, *, stream: str = "joint", validity: bool = False) -> Path:
+    config = model.ModelConfig(num_classes=len(CLASSES), num_joints=get_layout(group).num_joints,
+                               in_channels=3 + int(validity))
     params, state = model.init(jax.random.PRNGKey(seed), config)
     # Spread the shift positions as trained networks have them, so the temporal shift is exercised.
     rng = np.random.default_rng(seed)
     params = jax.tree_util.tree_map_with_path(
         lambda key, value: rng.uniform(-3, 3, value.shape).astype(np.float32)
         if str(key[-1]) in ("['ypos']", "['xpos']") else value, params)
-    meta = {"model_config": {"num_classes": len(CLASSES), "num_joints": config.num_joints},
-            "layout": group, "class_names": list(CLASSES)}
+    meta = {"model_config": {"num_classes": len(CLASSES), "num_joints": config.num_joints,
+                             "in_channels": config.in_channels},
+            "layout": group, "class_names": list(CLASSES), "stream": stream,
+            "train_config": {"data": {"validity_channel": validity}}}
     return checkpoint.save(path, params=params, state=state, meta=meta)
 
 
@@ -189,6 +192,23 @@ def test_body_hands_replay_is_the_weighted_sum_where_both_are_valid(shared_world
         np.testing.assert_allclose(decisions[int(sample_id[1:])].fused, scores, atol=1e-5)
     # From frame 24 on the window holds < 3 frames with the right hand, so hands is invalid.
     assert decisions[24].case == "hands_invalid" and decisions[24].valid == {"body": True, "hands": False}
+
+
+def test_a_bone_network_with_a_validity_channel_is_fed_as_its_training_loader_fed_it(shared_world: dict) -> None:
+    tmp = shared_world["tmp"]
+    path = _save_network(tmp / "body_bone.ckpt", "body", seed=7, stream="bone", validity=True)
+    offline = score_checkpoint(path, tmp / "body.h5", batch_size=8)
+    data = config_dict(shared_world, "single", single="bone")
+    data["networks"] = {"bone": str(path)}
+    live = stream.Recogniser(build(stream.RecognitionConfig, data))
+    assert live.inputs == {"bone": ("bone", True)}
+    decisions = replay(live, shared_world)
+    for sample_id, scores in zip(offline.sample_ids, offline.scores):
+        np.testing.assert_allclose(decisions[int(sample_id[1:])].fused, scores, atol=1e-5)
+    window = make_sequence("w", *(a[:WINDOW] for a in shared_world["recording"]))
+    x = live.model_input("bone", window)
+    assert x.shape == (1, 1, FRAMES, 15, 4) and np.all(x[..., 3] == 1)  # complete: validity all ones
+    assert np.all(x[0, 0, :, 1, :3] == 0) and np.any(x[0, 0, :, 0, :3] != 0)  # the neck (root) has no bone
 
 
 def test_window_in_seconds_and_timestamps_must_increase(shared_world: dict) -> None:
