@@ -174,6 +174,10 @@ def load_subset(dataset: Dataset, split: str, subset: str, stream: str = "joint"
     (with the validity mask as a last channel when ``validity_channel``)."""
     if stream not in INPUT_STREAMS:
         raise DataError(f"{dataset.path}: unknown input stream '{stream}'; streams are: {', '.join(INPUT_STREAMS)}")
+    if stream != "joint" and dataset.info.channels == "xy_score":
+        # Bones and motions difference every channel; a difference of detector scores is no score.
+        raise DataError(f"{dataset.path}: stream '{stream}' of channels 'xy_score' would difference the detector "
+                        "scores; use the joint stream, or a dataset built with channels xy")
     indices = dataset.split_indices(split, subset)
     if len(indices) == 0:
         values = sorted(set(dataset.splits[split].tolist()) - {""})

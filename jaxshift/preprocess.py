@@ -278,6 +278,20 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
 # ------------------------------------------------------------------------------------- body frame
 
 
+def _spine(person: np.ndarray, layout: Layout, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    """person: (T, V, D) -> unit pelvis -> neck vectors (T, D) and their lengths (T,); a frame where the
+    two coincide or one is missing is an error that names the ``axis`` it leaves undefined."""
+    body = layout.body_frame
+    assert body is not None
+    spine = person[:, body.neck] - person[:, body.pelvis]
+    length = np.linalg.norm(spine, axis=-1)
+    bad = ~np.isfinite(length) | (length < _DEGENERATE)
+    if bad.any():
+        frame = int(np.flatnonzero(bad)[0])
+        raise PreprocessError(f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the {axis} is undefined")
+    return spine / length[:, None], length
+
+
 def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> np.ndarray:
     """Rotation into the thesis body frame, one per frame, from person 0.
 
@@ -290,16 +304,8 @@ def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") ->
     if body is None:
         raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
     person = joints[:, 0].astype(np.float64)
-    z = person[:, body.neck] - person[:, body.pelvis]
-    z_length = np.linalg.norm(z, axis=-1)
+    z, _ = _spine(person, layout, where, "body z axis")
     across = person[:, body.right_shoulder] - person[:, body.left_shoulder]
-    bad = ~np.isfinite(z_length) | (z_length < _DEGENERATE)
-    if bad.any():
-        frame = int(np.flatnonzero(bad)[0])
-        raise PreprocessError(
-            f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the body z axis is undefined"
-        )
-    z = z / z_length[:, None]
     x = across - np.sum(across * z, axis=-1, keepdims=True) * z
     x_length = np.linalg.norm(x, axis=-1)
     bad = ~np.isfinite(x_length) | (x_length < _DEGENERATE)
@@ -366,16 +372,7 @@ def image_body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequenc
     body = layout.body_frame
     if body is None:
         raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
-    person = joints[:, 0, :, :2].astype(np.float64)
-    spine = person[:, body.neck] - person[:, body.pelvis]
-    length = np.linalg.norm(spine, axis=-1)
-    bad = ~np.isfinite(length) | (length < _DEGENERATE)
-    if bad.any():
-        frame = int(np.flatnonzero(bad)[0])
-        raise PreprocessError(
-            f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the 2D body y axis is undefined"
-        )
-    y = spine / length[:, None]
+    y, length = _spine(joints[:, 0, :, :2].astype(np.float64), layout, where, "2D body y axis")
     x = np.stack([y[:, 1], -y[:, 0]], axis=-1)
     return np.stack([x, y], axis=1), length
 

@@ -219,3 +219,15 @@ def test_a_projected_2d_dataset_builds_and_trains_one_epoch_with_in_channels_2(t
     saved = checkpoint.load(run.last_checkpoint).meta["model_config"]
     assert saved["in_channels"] == 2 and saved["num_joints"] == 20
     assert len(run.step_losses) == 2 and np.isfinite(run.step_losses).all()
+
+
+def test_a_score_channel_is_refused_for_the_difference_streams(tmp_path: Path) -> None:
+    from jaxshift.data import DataError, load_subset
+
+    sequences = [make_sequence(f"s{k}", np.ones((4, 1, 15, 3)), label=0, channels="xy_score") for k in range(2)]
+    write_dataset(tmp_path / "s.h5", sequences, DatasetInfo("body", 1, ("a",), channels="xy_score"),
+                  splits={"all": ["train", "train"]})
+    with open_dataset(tmp_path / "s.h5") as dataset:
+        assert load_subset(dataset, "all", "train").x.shape == (2, 1, 4, 15, 3)
+        with pytest.raises(DataError, match="would difference the detector scores"):
+            load_subset(dataset, "all", "train", "bone")
