@@ -196,8 +196,9 @@ def openpose_sequence(
     numbered = sequence_frames(directory)
     bad: list[tuple[str, str]] = []
     try:
-        sequence = _read_clip(directory, numbered, bad if bad_frames is not None else None, variant, body,
-                              depth, depth_key, channels, scale_3d, min_confidence, fps, gate, label)
+        sequence = _read_clip(directory, numbered, bad if bad_frames is not None else None, variant=variant,
+                              body=body, depth=depth, depth_key=depth_key, channels=channels, scale_3d=scale_3d,
+                              min_confidence=min_confidence, fps=fps, gate=gate, label=label)
     except ReadError:
         if bad_frames is not None:
             bad_frames.extend(bad)
@@ -213,6 +214,7 @@ def _read_clip(
     directory: Path,
     numbered: list[tuple[int, Path]],
     bad: list[tuple[str, str]] | None,
+    *,
     variant: str,
     body: str,
     depth: LiftOptions | None,
