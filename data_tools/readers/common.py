@@ -295,8 +295,6 @@ def _matches(value: Any, hint: Any) -> bool:
     arguments = typing.get_args(hint)
     if hint is Any:
         return True
-    if _is_option_type(hint):
-        return isinstance(value, (hint, Mapping))
     if hint is None or hint is type(None):
         return value is None
     if origin is typing.Literal:
@@ -339,8 +337,6 @@ def _describe(hint: Any) -> str:
     """What ``hint`` allows, in words, for an error message."""
     origin = typing.get_origin(hint)
     arguments = typing.get_args(hint)
-    if _is_option_type(hint):
-        return f"a mapping of {', '.join(item.name for item in dataclasses.fields(hint))}"
     if hint is None or hint is type(None):
         return "null"
     if origin is typing.Literal:
