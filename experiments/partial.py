@@ -37,7 +37,7 @@ import numpy as np
 from data_tools.build import BuildConfig, SourceConfig, build_datasets
 from data_tools.corrupt import CorruptConfig, corrupt, summary_path
 from data_tools.splits import SplitConfig, apply_split
-from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, dataset_coverage
+from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, _pct, dataset_coverage
 from jaxshift import fusion
 from jaxshift.config import ConfigError, build, load_yaml, merge, parse_overrides, read_yaml, to_dict
 from jaxshift.dataset import META_FIELDS, open_dataset
@@ -326,10 +326,6 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
 
 # ----------------------------------------------------------------------------------------------
 # Writing
-
-
-def _pct(value: float | None) -> str:
-    return "-" if value is None else f"{value:.2f}"
 
 
 def report_markdown(report: dict[str, Any], *, heading_level: int = 2) -> list[str]:

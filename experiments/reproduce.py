@@ -8,7 +8,9 @@ report their data quality (data_tools.stats: Tables 6.1, 6.2, 6.4), build the fi
 datasets of each (data_tools.build with hrc_groups.yaml / pretrain_groups.yaml), pre-train five
 networks (Table 6.3), fine-tune them (Tables 6.5, 6.6), fuse body+hands and body+left+right
 (Tables 6.7, 6.8, experiments.fusion_search), and write ONE report, ``OUT/report.md`` and
-``OUT/report.json``, with our numbers next to the thesis's.
+``OUT/report.json``, with our numbers next to the thesis's. A preset with a ``partial`` section
+(the ``full`` one) adds the partial-skeleton table (experiments.partial on the same HRC world:
+coverage and top-1 of the discard rule, gap filling, mask-aware training and coverage fusion).
 
 A preset is a YAML file (experiments/configs/reproduce_<preset>.yaml, or any path) that names the
 configs of each step and the overrides that size them; the report says which preset made it.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import platform
@@ -66,6 +69,15 @@ class TrainingStage:
 
 
 @dataclass(frozen=True)
+class PartialStage:
+    """The partial-skeleton protocol on the preset's HRC world: config is an experiments.partial
+    YAML (its ``raw`` and ``out_dir`` are set by the pipeline); overrides are merged into it."""
+
+    config: str = "experiments/configs/partial_hrc.yaml"
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class ReproduceConfig:
     """One reproduction preset. Config paths are resolved by :func:`config_path`; outputs go under
     the command's ``--out``."""
@@ -81,6 +93,7 @@ class ReproduceConfig:
     pretrain: TrainingStage = field(default_factory=lambda: TrainingStage("experiments/configs/pretrain_{group}.yaml"))
     finetune: TrainingStage = field(default_factory=lambda: TrainingStage("experiments/configs/finetune_{group}.yaml"))
     fusion: dict[str, Any] = field(default_factory=dict)
+    partial: PartialStage | None = None
     compilation_cache: str | None = "results/jax_cache"
 
     def __post_init__(self) -> None:
@@ -251,10 +264,26 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
         "finetune": {g: run_["summary"] for g, run_ in finetuned.items()},
     }
     report["fusion"] = fusion_data
+    if config.partial is not None:
+        with log.step("partial skeletons (experiments.partial)"):
+            report["partial"] = _partial(config.partial, hrc_raw, out / "partial")
     report["seconds"] = dict(log.seconds) | {"total": time.perf_counter() - log.started}
     (out / "report.json").write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n")
     (out / "report.md").write_text("\n".join(report_markdown(report)) + "\n")
     return report
+
+
+def _partial(stage: PartialStage, raw: Path, out_dir: Path) -> dict[str, Any]:
+    """The partial-skeleton table on the preset's raw HRC world; finished builds and runs are reused."""
+    from experiments import partial
+    from jaxshift.config import read_yaml
+
+    data, _ = read_yaml(config_path(stage.config))
+    data = merge(merge(data, stage.overrides), {"raw": str(raw.resolve()), "out_dir": str(out_dir.resolve())})
+    spec = build(partial.PartialConfig, data, source=f"{stage.config} (partial)")
+    # The protocol resolves its template config like the preset's configs: shipped when not local.
+    spec = dataclasses.replace(spec, train=str(config_path(spec.train).resolve()))
+    return partial.run(spec, base=Path("/"), show_progress=False)
 
 
 def _pretrain_result(run_: dict[str, Any]) -> dict[str, Any]:
@@ -380,6 +409,10 @@ def report_markdown(report: dict[str, Any]) -> list[str]:
                                            confusion={k: {"csv": f"fusion/{v['csv']}",
                                                           "png": f"fusion/{v['png']}" if v["png"] else None}
                                                       for k, v in report["fusion"]["confusion"].items()})
+    if "partial" in report:
+        from experiments import partial
+
+        lines += partial.report_markdown(report["partial"], heading_level=2)
     lines += ["## Wall time per step", ""]
     lines += _table(["step", "seconds"], [[name, f"{value:.1f}"] for name, value in seconds.items()])
     return lines

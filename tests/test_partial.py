@@ -72,7 +72,13 @@ def _config(world: Path, **changes) -> partial.PartialConfig:
 
 @pytest.mark.heavy  # trains 3 tiny networks for one epoch (two compilations: C=3 and C=4 with validity)
 def test_the_protocol_reports_each_methods_coverage_exactly(world: Path) -> None:
-    report = partial.run(_config(world), base=world, show_progress=False)
+    from experiments import reproduce
+    from jaxshift.config import to_dict
+
+    # The first run goes through experiments.reproduce's hook, which sets raw and out_dir itself.
+    spec = to_dict(_config(world)) | {"raw": "elsewhere.h5", "out_dir": "elsewhere", "train": str(world / "train.yaml")}
+    (world / "partial.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+    report = reproduce._partial(reproduce.PartialStage(str(world / "partial.yaml")), world / "raw.h5", world / "out")
     rows = {row["method"]: row for row in report["rows"]}
     assert {name: row["decided"] for name, row in rows.items()} == {
         "discard": 2, "gap_filling": 3, "mask_aware": 4, "generalised_fusion": 4}
@@ -110,3 +116,11 @@ def test_shipped_configs_load() -> None:
     for name in ("partial_hrc.yaml", "partial_nw_ucla.yaml"):
         config = partial.load_config(Path(__file__).resolve().parents[1] / "experiments" / "configs" / name)
         assert config.baseline in config.methods
+
+
+def test_only_the_full_preset_adds_the_partial_table() -> None:
+    from experiments import reproduce
+
+    presets = {name: reproduce.load_preset(name)[0] for name in ("smoke", "quick", "full")}
+    assert presets["smoke"].partial is None and presets["quick"].partial is None
+    assert presets["full"].partial.config == "experiments/configs/partial_hrc.yaml"

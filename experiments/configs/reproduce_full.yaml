@@ -17,4 +17,7 @@ finetune:
   overrides: {progress: false}
 fusion:
   search: {step: 0.01}
+partial:                        # the partial-skeleton table (experiments.partial, docs/partial.md)
+  config: experiments/configs/partial_hrc.yaml
+  overrides: {}
 compilation_cache: results/jax_cache
