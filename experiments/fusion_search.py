@@ -28,7 +28,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -37,8 +37,9 @@ from jaxshift import fusion, plots
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import open_dataset
 from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
-from jaxshift.fusion import HandRuleWeights
 from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
+# Table 6.8's rule (Algorithm 1 on body, left hand, right hand): one config with live recognition.
+from jaxshift.stream import HandRule as BodyLeftRightConfig
 
 
 @dataclass(frozen=True)
@@ -72,18 +73,6 @@ class BodyHandsConfig:
 
     def __post_init__(self) -> None:
         fusion.check_weights(self.weights, 2, what="body_hands.weights")
-
-
-@dataclass(frozen=True)
-class BodyLeftRightConfig:
-    """Table 6.8: Algorithm 1 on body, left hand, right hand."""
-
-    body: str = "body"
-    left: str = "left_hand"
-    right: str = "right_hand"
-    rest_class: str = "REST"
-    no_hand_valid: Literal["exclude", "body"] = "exclude"
-    weights: HandRuleWeights = field(default_factory=HandRuleWeights)
 
 
 @dataclass(frozen=True)
