@@ -12,6 +12,8 @@ File attributes
                      default, and what a file without the attribute holds), "xy" (2D image coordinates)
                      or "xy_score" (2D plus the detector's confidence as the third channel). One file
                      holds one kind: the writer refuses to mix them.
+    ``preprocess``   optional JSON: the ``PreprocessConfig`` fields a data_tools.build group dataset
+                     was made with (what live recognition applies to its windows)
 
 Ragged per-frame datasets, all samples concatenated along the first axis
     ``joints``       (sum T, M, V, C) float32 (C = 3 for xyz / xy_score, 2 for xy); NaN where missing
