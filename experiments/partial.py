@@ -17,8 +17,9 @@ first made from a clean dataset and another's missing patterns by :mod:`data_too
    that get a decision) and top-1 on all of them (no decision = wrong), on the decided ones, and on
    the sequences the ``baseline`` method (the discard rule) decides.
 
-Builds and runs are kept in ``out_dir``: a finished run (``summary.json`` completed) is reused, an
-interrupted one resumed, so the command can be run again after a crash. Fusion weights (Algorithm 1
+Builds and runs are kept in ``out_dir`` (one raw file per ``out_dir``): a build with the same recorded
+preprocessing and a finished run (``summary.json`` completed) are reused, an interrupted run is
+resumed, so the command can be run again after a crash; runs of a rebuilt method are refused. Fusion weights (Algorithm 1
 and coverage alike, with ``search.enabled``) are searched on the reported samples: those rows are
 tuned there, both the same way.
 """
@@ -45,7 +46,7 @@ from jaxshift.evaluate import Scores, score_checkpoint
 from jaxshift.files import atomic_write
 from jaxshift.gaps import GapConfig
 from jaxshift.preprocess import PreprocessConfig
-from jaxshift.train import TrainConfig, fit
+from jaxshift.train import TrainConfig, TrainingError, fit
 
 
 @dataclass(frozen=True)
@@ -305,7 +306,13 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
     for name, method in config.methods.items():
         if method.networks_from is not None:
             continue
+        stale = _out(config, base) / "runs" / name
+        if stale.exists() and not all(dataset_path(config, base, name, g).exists() for g in config.groups):
+            raise ValueError(f"{stale} holds runs but their datasets are gone; remove the folder to train anew")
         report["builds"][name] = build_method(config, base, name, show_progress=show_progress)
+        if not report["builds"][name]["reused"] and stale.exists():
+            raise ValueError(f"method '{name}': its datasets were rebuilt (the preprocessing changed) but {stale} holds "
+                             "runs trained on the previous ones; remove that folder (or use another out_dir) and rerun")
         networks[name] = {group: {stream: train_network(config, base, name, group, stream) for stream in config.streams}
                           for group in config.groups}
     decisions: dict[str, Scores] = {}
@@ -313,6 +320,10 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
         scores = {group: group_scores(config, base, name, group, networks[owner(config, name)][group])
                   for group in config.groups}
         decisions[name], report["methods"][name] = decide(config, base, name, scores, ids, labels)
+        # Each network's own coverage: the share of the evaluation sequences its dataset holds.
+        report["methods"][name]["group_coverage"] = {
+            group: 100.0 * len(set(scores[group].sample_ids.tolist()) & set(ids.tolist())) / len(ids) if len(ids) else None
+            for group in config.groups}
     kept = set(decisions[config.baseline].sample_ids.tolist())
     report["rows"] = [method_row(name, decisions[name], ids, kept) for name in config.methods]
     report["baseline"] = config.baseline
@@ -349,6 +360,13 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2) -> list[s
             f"{row['decided']} / {row['sequences']} |"
         )
     lines.append("")
+    groups = list(report["methods"][rows[0]["method"]]["group_coverage"])
+    lines += ["Coverage of each network (evaluation sequences its group dataset holds), %:", "",
+              "| Method | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
+    for row in rows:
+        shares = report["methods"][row["method"]]["group_coverage"]
+        lines.append(f"| {row['method']} | " + " | ".join(_pct(shares[g]) for g in groups) + " |")
+    lines.append("")
     if "corrupt" in report:
         worst = sorted(report["corrupt"]["missing_percent_per_joint"].items(), key=lambda item: -item[1]["output"])[:5]
         text = ", ".join(f"{name} {rates['output']:.1f} % (pattern {rates['from']} {rates['patterns']:.1f} %)"
@@ -370,7 +388,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = load_config(args.config, args.set)
         report = run(config)
-    except (ConfigError, ValueError, OSError) as error:
+    except (ConfigError, ValueError, OSError, TrainingError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print("\n".join(report_markdown(report)))

@@ -96,6 +96,7 @@ def test_the_protocol_reports_each_methods_coverage_exactly(world: Path) -> None
     with open_dataset(world / "out" / "data" / "mask_aware_body.h5") as dataset:
         filled = {s.sample_id: s.filled_mask.any() for s in dataset}
     assert filled["eval2_interior_gap"] and not filled["eval0_complete"]
+    assert report["methods"]["gap_filling"]["group_coverage"] == {"body": 60.0}
     text = (world / "out" / "report.md").read_text()
     assert "| discard | single network | 40.00 |" in text
     # A second run reuses the builds and the finished runs and reports the same table.
@@ -124,3 +125,11 @@ def test_only_the_full_preset_adds_the_partial_table() -> None:
     presets = {name: reproduce.load_preset(name)[0] for name in ("smoke", "quick", "full")}
     assert presets["smoke"].partial is None and presets["quick"].partial is None
     assert presets["full"].partial.config == "experiments/configs/partial_hrc.yaml"
+
+
+def test_runs_whose_datasets_were_rebuilt_or_lost_are_refused(tmp_path: Path, world: Path) -> None:
+    (tmp_path / "raw.h5").write_bytes((world / "raw.h5").read_bytes())
+    (tmp_path / "train.yaml").write_text((world / "train.yaml").read_text())
+    (tmp_path / "out" / "runs" / "discard").mkdir(parents=True)
+    with pytest.raises(ValueError, match="holds runs but their datasets are gone"):
+        partial.run(_config(tmp_path), base=tmp_path, show_progress=False)
