@@ -464,3 +464,36 @@ def test_coverage_fusion_refuses_what_it_cannot_weigh() -> None:
         fusion.coverage_cases(scores, [coverage[0], coverage[1], {"s2": 1.5}])
     with pytest.raises(FusionError, match="labels of 'a' disagree"):
         fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2"], labels=np.array([1, 1, 1]))
+
+
+def test_fusion_search_reports_the_coverage_fusion(tmp_path) -> None:
+    from experiments import fusion_search
+    from jaxshift.config import build
+    from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
+
+    scores, coverage = _coverage_world()
+    # coverage is read from each network's dataset: write one per network whose masks give it
+    for network, seen in zip(("a", "b", "c"), coverage):
+        sequences = []
+        for sample_id, share in seen.items():
+            mask = np.zeros((4, 1, 12), bool)
+            mask.reshape(-1)[: int(share * 48)] = True
+            mask[0, 0, 0] = True
+            sequences.append(make_sequence(sample_id, np.zeros((4, 1, 12, 3)), mask, subject=6))
+        write_dataset(tmp_path / f"{network}.h5", sequences, DatasetInfo("hand", 1, ("x", "y")),
+                      {"subjects": ["val"] * len(sequences)})
+    config = build(fusion_search.FusionSearchConfig, {
+        "networks": {n: {"checkpoint": "unused.ckpt", "dataset": str(tmp_path / f"{n}.h5")} for n in "abc"},
+        "body_hands": None, "body_left_right": None, "search": {"step": 0.5},
+        "coverage_fusion": {"networks": ["a", "b", "c"], "weights": [0.5, 0.5, 0.0]},
+    })
+    measured = fusion_search.network_coverage(config)
+    assert measured["b"] == {"s1": 1.0, "s2": 0.25} and measured["c"] == {"s2": 4 / 48}
+    report = fusion_search.fusion_report({s.name: s for s in scores}, config, coverage=measured)
+    section = report["coverage_fusion"]
+    assert section["decided"] == 3 and [row["num_samples"] for row in section["rows"]] == [3, 3]
+    assert section["rows"][1]["top1"] == 100.0 and section["rows"][1]["tuned_on_these_samples"]
+    assert "3 of 3 samples decided" in "\n".join(fusion_search.report_markdown(report))
+    with pytest.raises(ValueError, match="coverage_fusion.networks \\['a'\\] come from scores files"):
+        build(fusion_search.FusionSearchConfig, {"networks": {"a": {"scores": "a.npz"}}, "body_hands": None,
+                                                 "body_left_right": None, "coverage_fusion": {"networks": ["a"]}})
