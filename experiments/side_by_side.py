@@ -109,11 +109,13 @@ def snapshot(pids: Sequence[int], stat: Path = Path("/proc/stat"), proc: Path = 
 class Interference:
     """What else the machine did during one sample, in clock ticks: ``others`` is the busy time of
     every process but the timed worker and this parent (the waiting worker included), ``steal`` the
-    hypervisor's, ``capacity`` all CPUs' ticks."""
+    hypervisor's, ``capacity`` all CPUs' ticks; ``waiting_worker`` the part of ``others`` that the
+    other worker used (it should sleep: a spinning thread pool would show here)."""
 
     others: int
     steal: int
     capacity: int
+    waiting_worker: int = 0
 
     def idle(self, threshold: float) -> bool:
         return self.others + self.steal <= IDLE_TICKS_ALLOWED + threshold * self.capacity
@@ -125,10 +127,12 @@ class Interference:
 
 def interference(before: Snapshot, after: Snapshot, ours: Sequence[int]) -> Interference:
     """The :class:`Interference` between two snapshots, ``ours`` being the pids not counted (timed worker, parent)."""
-    own = sum(after.processes[pid] - before.processes[pid] for pid in ours)
+    used = {pid: after.processes[pid] - before.processes[pid] for pid in after.processes}
+    own = sum(used[pid] for pid in ours)
     busy = after.machine.busy - before.machine.busy
     return Interference(others=max(0, busy - own), steal=after.machine.steal - before.machine.steal,
-                        capacity=after.machine.total - before.machine.total)
+                        capacity=after.machine.total - before.machine.total,
+                        waiting_worker=sum(ticks for pid, ticks in used.items() if pid not in ours))
 
 
 @dataclass
@@ -141,6 +145,7 @@ class Sample:
     attempts: int
     idle: bool | None  # None: not measurable here
     interference_percent: float | None
+    waiting_worker_percent: float | None = None
 
 
 def gated_sample(run: Callable[[], tuple[float, float, int]], read: Callable[[], Snapshot | None],
@@ -157,7 +162,8 @@ def gated_sample(run: Callable[[], tuple[float, float, int]], read: Callable[[],
         load = interference(before, after, ours)
         idle = load.idle(threshold)
         if idle or attempt == retries:
-            return Sample(wall, cpu, calls, attempt + 1, idle, load.percent)
+            waiting = 100.0 * load.waiting_worker / load.capacity if load.capacity > 0 else 0.0
+            return Sample(wall, cpu, calls, attempt + 1, idle, load.percent, waiting)
         sleep(pause_s)
     raise AssertionError("unreachable")
 

@@ -168,7 +168,7 @@ def test_interference_counts_everything_but_the_timed_worker_and_the_parent(tmp_
     after = side_by_side.snapshot([1, 2, 3], _proc(tmp_path, "190 0 0 1100 0 0 0 16", {1: (6, 0), 2: (110, 0), 3: (24, 0)}),
                                   tmp_path)
     load = side_by_side.interference(before, after, ours=[1, 2])
-    assert (load.others, load.steal, load.capacity) == (29, 6, 196)
+    assert (load.others, load.steal, load.capacity, load.waiting_worker) == (29, 6, 196, 4)
     assert load.percent == pytest.approx(100 * 35 / 196)
     assert not load.idle(0.05)  # 35 > 2 + 9.8
     assert load.idle(0.17)  # 35 <= 2 + 33.3
