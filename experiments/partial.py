@@ -17,6 +17,8 @@ first made from a clean dataset and another's missing patterns by :mod:`data_too
    that get a decision) and top-1 on all of them (no decision = wrong), on the decided ones, and on
    the sequences the ``baseline`` method (the discard rule) decides.
 
+``--coverage-only`` builds and reports coverage alone, training nothing.
+
 Builds and runs are kept in ``out_dir`` (one raw file per ``out_dir``): a build with the same recorded
 preprocessing and a finished run (``summary.json`` completed) are reused, an interrupted run is
 resumed, so the command can be run again after a crash; runs of a rebuilt method are refused. Fusion weights (Algorithm 1
@@ -283,8 +285,24 @@ def method_row(name: str, decided: Scores, ids: np.ndarray, kept: set[str]) -> d
     }
 
 
-def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = True) -> dict[str, Any]:
-    """The whole protocol; writes report.json and report.md under ``out_dir`` and returns the report."""
+def placeholder_scores(config: PartialConfig, base: Path, name: str, group: str,
+                       class_names: tuple[str, ...]) -> Scores:
+    """Uniform scores on the evaluation samples of a group dataset: which sequences a method
+    decides depends only on which datasets hold them (and their masks), never on the scores."""
+    with open_dataset(dataset_path(config, base, name, group)) as dataset:
+        rows = dataset.split_indices(config.split, config.eval_subset)
+        ids, labels = dataset.sample_ids[rows], dataset.labels[rows]
+    uniform = np.full((len(ids), len(class_names)), 1.0 / len(class_names), np.float32)
+    return Scores(ids, labels, uniform, class_names, group)
+
+
+def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = True,
+        coverage_only: bool = False) -> dict[str, Any]:
+    """The whole protocol; writes report.json and report.md under ``out_dir`` and returns the report.
+
+    coverage_only: build, but train nothing; report coverage alone (``report_coverage.json|md``)."""
+    if coverage_only:
+        config = replace(config, search=replace(config.search, enabled=False))
     out = _out(config, base)
     out.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {"title": config.title, "config": to_dict(config)}
@@ -313,11 +331,13 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
         if not report["builds"][name]["reused"] and stale.exists():
             raise ValueError(f"method '{name}': its datasets were rebuilt (the preprocessing changed) but {stale} holds "
                              "runs trained on the previous ones; remove that folder (or use another out_dir) and rerun")
-        networks[name] = {group: {stream: train_network(config, base, name, group, stream) for stream in config.streams}
-                          for group in config.groups}
+        if not coverage_only:
+            networks[name] = {group: {stream: train_network(config, base, name, group, stream)
+                                      for stream in config.streams} for group in config.groups}
     decisions: dict[str, Scores] = {}
     for name in config.methods:
-        scores = {group: group_scores(config, base, name, group, networks[owner(config, name)][group])
+        scores = {group: placeholder_scores(config, base, name, group, class_names) if coverage_only
+                  else group_scores(config, base, name, group, networks[owner(config, name)][group])
                   for group in config.groups}
         decisions[name], report["methods"][name] = decide(config, base, name, scores, ids, labels)
         # Each network's own coverage: the share of the evaluation sequences its dataset holds.
@@ -326,11 +346,16 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
             for group in config.groups}
     kept = set(decisions[config.baseline].sample_ids.tolist())
     report["rows"] = [method_row(name, decisions[name], ids, kept) for name in config.methods]
+    if coverage_only:
+        report["title"] += " (coverage only: nothing trained)"
+        for row in report["rows"]:
+            row.update(top1_all=None, top1_decided=None, top1_kept=None)
     report["baseline"] = config.baseline
     report["class_names"] = list(class_names)
-    with atomic_write(out / "report.json") as partial:
+    stem = "report_coverage" if coverage_only else "report"
+    with atomic_write(out / f"{stem}.json") as partial:
         partial.write_text(json.dumps(report, indent=2, default=str) + "\n")
-    with atomic_write(out / "report.md") as partial:
+    with atomic_write(out / f"{stem}.md") as partial:
         partial.write_text("\n".join(report_markdown(report)) + "\n")
     return report
 
@@ -384,15 +409,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("config", type=Path, help="protocol config YAML (experiments/configs/partial_*.yaml)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set train_set.epochs=1 (repeatable)")
+    parser.add_argument("--coverage-only", action="store_true",
+                        help="build and report coverage only, training nothing (report_coverage.md)")
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config, args.set)
-        report = run(config)
+        report = run(config, coverage_only=args.coverage_only)
     except (ConfigError, ValueError, OSError, TrainingError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print("\n".join(report_markdown(report)))
-    print(f"wrote {Path(config.out_dir) / 'report.md'} and {Path(config.out_dir) / 'report.json'}")
+    stem = "report_coverage" if args.coverage_only else "report"
+    print(f"wrote {Path(config.out_dir) / f'{stem}.md'} and {Path(config.out_dir) / f'{stem}.json'}")
     return 0
 
 

@@ -162,7 +162,7 @@ def test_partial_samples_keep_their_missing_joints_missing() -> None:
 
 
 def test_the_build_records_gaps_and_stores_the_flags(tmp_path) -> None:
-    from data_tools.build import BuildConfig, SourceConfig, build_datasets
+    from data_tools.build import BuildConfig, build_datasets
     from jaxshift.config import build
     from jaxshift.data import load_subset
     from jaxshift.dataset import DatasetInfo, open_dataset, write_dataset

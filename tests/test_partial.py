@@ -133,3 +133,14 @@ def test_runs_whose_datasets_were_rebuilt_or_lost_are_refused(tmp_path: Path, wo
     (tmp_path / "out" / "runs" / "discard").mkdir(parents=True)
     with pytest.raises(ValueError, match="holds runs but their datasets are gone"):
         partial.run(_config(tmp_path), base=tmp_path, show_progress=False)
+
+
+def test_coverage_only_trains_nothing_and_gives_the_same_coverage(tmp_path: Path, world: Path) -> None:
+    (tmp_path / "raw.h5").write_bytes((world / "raw.h5").read_bytes())
+    (tmp_path / "train.yaml").write_text((world / "train.yaml").read_text())
+    report = partial.run(_config(tmp_path), base=tmp_path, show_progress=False, coverage_only=True)
+    assert {row["method"]: row["coverage"] for row in report["rows"]} == {
+        "discard": 40.0, "gap_filling": 60.0, "mask_aware": 80.0, "generalised_fusion": 80.0}
+    assert all(row["top1_all"] is None for row in report["rows"])
+    assert not (tmp_path / "out" / "runs").exists() and (tmp_path / "out" / "report_coverage.md").exists()
+    assert "coverage only" in (tmp_path / "out" / "report_coverage.md").read_text()
