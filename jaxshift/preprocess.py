@@ -34,9 +34,9 @@ from typing import Literal
 
 import numpy as np
 
-from jaxshift.dataset import Sequence, make_sequence
+from jaxshift.dataset import Sequence
 from jaxshift.gaps import GapConfig, fill_gaps
-from jaxshift.skeleton import Layout, get_layout
+from jaxshift.skeleton import BodyFrameJoints, Layout, get_layout
 
 # Below this length (metres) a body axis has no direction: the frame cannot define a body frame.
 _DEGENERATE = 1e-6
@@ -224,12 +224,24 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
     are. The output ``frame_time`` holds the resampling instants (evenly spaced between the first
     and the last input timestamp); a one-frame input is repeated, every copy with its timestamp.
     """
+    joints, mask, frame_time = _resample_arrays(
+        sequence.joints, sequence.mask, sequence.frame_time, num_frames, over, f"sample '{sequence.sample_id}'"
+    )
+    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
+
+
+def _resample_arrays(
+    joints: np.ndarray, mask: np.ndarray, frame_time: np.ndarray, num_frames: int, over: str, where: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`resample` on arrays: joints (T, M, V, C), mask (T, M, V), frame_time (T,) ->
+    (num_frames, M, V, C) float32, (num_frames, M, V) bool, (num_frames,) float64. Every output value
+    depends only on the same joint's inputs, so a subset of the joints resamples as the whole would."""
     if num_frames < 1:
-        raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample to {num_frames} frames")
-    count = sequence.num_frames
+        raise PreprocessError(f"{where}: cannot resample to {num_frames} frames")
+    count = joints.shape[0]
     if count == 0:
-        raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample an empty sequence")
-    times = sequence.frame_time.astype(np.float64)
+        raise PreprocessError(f"{where}: cannot resample an empty sequence")
+    times = frame_time.astype(np.float64)
     if over == "time":
         bad_frames = ~np.isfinite(times)
         bad_frames[1:] |= ~(np.diff(times) > 0)
@@ -237,7 +249,7 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
             bad = int(np.flatnonzero(bad_frames)[0])
             previous = f"{times[bad - 1]} then " if bad else ""
             raise PreprocessError(
-                f"sample '{sequence.sample_id}': frame {bad}: frame_time must be finite and strictly "
+                f"{where}: frame {bad}: frame_time must be finite and strictly "
                 f"increasing to resample over time, got {previous}{times[bad]}"
             )
         positions = times
@@ -247,43 +259,40 @@ def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "inde
         raise PreprocessError(f"resample over must be 'time' or 'index', got {over!r}")
     if count == 1:
         picks = np.zeros(num_frames, dtype=np.int64)
-        return dataclasses.replace(
-            sequence,
-            joints=sequence.joints[picks],
-            mask=sequence.mask[picks],
-            frame_time=np.full(num_frames, times[0], dtype=np.float64),
-        )
+        return joints[picks], mask[picks], np.full(num_frames, times[0], dtype=np.float64)
     targets = np.linspace(positions[0], positions[-1], num_frames)
     if num_frames > 1:
         targets[-1] = positions[-1]  # linspace can miss the end by one ulp
     left = np.clip(np.searchsorted(positions, targets, side="right") - 1, 0, count - 2)
-    weight = (targets - positions[left]) / (positions[left + 1] - positions[left])
+    right = left + 1
+    weight = (targets - positions[left]) / (positions[right] - positions[left])
     weight = np.clip(weight, 0.0, 1.0)
-    before = sequence.joints[left].astype(np.float64)
-    after = sequence.joints[left + 1].astype(np.float64)
+    wide = joints.astype(np.float64)
+    before, after = wide[left], wide[right]
     w = weight[:, None, None, None]
     # (1 - w) a + w b is exact at w = 0 and w = 1; where one side is NaN and has no weight, use the other.
-    joints = np.where(w == 0, before, np.where(w == 1, after, (1 - w) * before + w * after))
-    mask_before, mask_after = sequence.mask[left], sequence.mask[left + 1]
-    wm = weight[:, None, None]
-    mask = np.where(wm == 0, mask_before, np.where(wm == 1, mask_after, mask_before & mask_after))
-    joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
-    if over == "time":
-        frame_time = targets
-    else:
-        frame_time = np.interp(targets, positions, times)
-    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
+    values = (1 - w) * before + w * after
+    mask_before, mask_after = mask[left], mask[right]
+    observed = mask_before & mask_after
+    at_after, at_before = weight == 1, weight == 0
+    if at_after.any():
+        values[at_after] = after[at_after]
+        observed[at_after] = mask_after[at_after]
+    if at_before.any():
+        values[at_before] = before[at_before]
+        observed[at_before] = mask_before[at_before]
+    values[~observed] = np.nan
+    resampled_time = targets if over == "time" else np.interp(targets, positions, times)
+    return values.astype(np.float32), observed, resampled_time
 
 
 # ------------------------------------------------------------------------------------- body frame
 
 
-def _spine(person: np.ndarray, layout: Layout, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
-    """person: (T, V, D) -> unit pelvis -> neck vectors (T, D) and their lengths (T,); a frame where the
-    two coincide or one is missing is an error that names the ``axis`` it leaves undefined."""
-    body = layout.body_frame
-    assert body is not None
-    spine = person[:, body.neck] - person[:, body.pelvis]
+def _spine(person: np.ndarray, neck: int, pelvis: int, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    """person: (T, V, D) float64 -> unit pelvis -> neck vectors (T, D) and their lengths (T,); a frame
+    where the two coincide or one is missing is an error that names the ``axis`` it leaves undefined."""
+    spine = person[:, neck] - person[:, pelvis]
     length = np.linalg.norm(spine, axis=-1)
     bad = ~np.isfinite(length) | (length < _DEGENERATE)
     if bad.any():
@@ -292,19 +301,9 @@ def _spine(person: np.ndarray, layout: Layout, where: str, axis: str) -> tuple[n
     return spine / length[:, None], length
 
 
-def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> np.ndarray:
-    """Rotation into the thesis body frame, one per frame, from person 0.
-
-    joints: (T, M, V, 3) in ``layout``. Returns (T, 3, 3) whose ROWS are the body axes in input
-    coordinates: z = pelvis -> neck, x = left -> right shoulder made orthogonal to z, y = z cross x
-    (right-handed: x to the person's right, y forward out of the chest, z up the spine).
-    ``R @ (p - origin)`` expresses a point in the body frame.
-    """
-    body = layout.body_frame
-    if body is None:
-        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
-    person = joints[:, 0].astype(np.float64)
-    z, _ = _spine(person, layout, where, "body z axis")
+def _axes(person: np.ndarray, body: BodyFrameJoints, where: str) -> np.ndarray:
+    """:func:`body_axes` of person 0's joints (T, V, 3) float64, ``body`` indexing into V."""
+    z, _ = _spine(person, body.neck, body.pelvis, where, "body z axis")
     across = person[:, body.right_shoulder] - person[:, body.left_shoulder]
     x = across - np.sum(across * z, axis=-1, keepdims=True) * z
     x_length = np.linalg.norm(x, axis=-1)
@@ -316,8 +315,73 @@ def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") ->
             "so the body x axis is undefined"
         )
     x = x / x_length[:, None]
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
+    axes = np.empty(x.shape[:1] + (3, 3))
+    axes[:, 0] = x
+    # y = z cross x, written out as np.cross computes it (same products and differences).
+    axes[:, 1, 0] = z[:, 1] * x[:, 2] - z[:, 2] * x[:, 1]
+    axes[:, 1, 1] = z[:, 2] * x[:, 0] - z[:, 0] * x[:, 2]
+    axes[:, 1, 2] = z[:, 0] * x[:, 1] - z[:, 1] * x[:, 0]
+    axes[:, 2] = z
+    return axes
+
+
+def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> np.ndarray:
+    """Rotation into the thesis body frame, one per frame, from person 0.
+
+    joints: (T, M, V, 3) in ``layout``. Returns (T, 3, 3) whose ROWS are the body axes in input
+    coordinates: z = pelvis -> neck, x = left -> right shoulder made orthogonal to z, y = z cross x
+    (right-handed: x to the person's right, y forward out of the chest, z up the spine).
+    ``R @ (p - origin)`` expresses a point in the body frame.
+    """
+    if layout.body_frame is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    return _axes(joints[:, 0].astype(np.float64), layout.body_frame, where)
+
+
+def _rotate(rotation: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """rotation: (T or 1, D, D), points: (T, M, V, D) float64 -> (T, M, V, D), each point times its
+    frame's matrix. Equals ``np.einsum("tij,tmvj->tmvi", ...)`` bit for bit: the terms are summed in
+    the order einsum's kernel sums them (first, last, then the middle one for D = 3), onto a zero
+    (so a sum of zeros is +0, never -0)."""
+    rows = rotation[:, None, None]  # (T, 1, 1, D, D)
+    size = points.shape[-1]
+    order = (0, 2, 1) if size == 3 else tuple(range(size))
+    components = [points[..., j] for j in range(size)]
+    local = np.empty(points.shape)
+    for i in range(size):
+        total = rows[..., i, order[0]] * components[order[0]]
+        for j in order[1:]:
+            total = total + rows[..., i, j] * components[j]
+        local[..., i] = total
+    local += 0.0
+    return local
+
+
+def _origin_centre(frames: np.ndarray, origin: int, origin_name: str, where: str) -> np.ndarray:
+    """frames: (T, M, V, C) -> person 0's ``origin`` joint (T, min(C, 3)) float64, which must be observed."""
+    centre = frames[:, 0, origin, :3].astype(np.float64)
+    finite = np.isfinite(centre).all(axis=-1)
+    if not finite.all():
+        frame = int(np.flatnonzero(~finite)[0])
+        raise PreprocessError(f"{where}: frame {frame}: origin joint '{origin_name}' is missing")
+    return centre
+
+
+def _body_frame_arrays(
+    joints: np.ndarray, body: BodyFrameJoints, origin: int, origin_name: str, reference: str, where: str
+) -> np.ndarray:
+    """:func:`to_body_frame` on 3D joints (T, M, V, 3) -> float32 (T, M, V, 3); ``body`` and ``origin``
+    index into V (any subset of a layout's joints that holds them)."""
+    wide = joints.astype(np.float64)
+    if reference == "per_frame":
+        frames = wide
+    elif reference == "first_frame":
+        frames = wide[:1]
+    else:
+        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
+    rotation = _axes(frames[:, 0], body, where)
+    centre = _origin_centre(frames, origin, origin_name, where)
+    return _rotate(rotation, wide - centre[:, None, None, :]).astype(np.float32)
 
 
 def to_body_frame(
@@ -342,23 +406,21 @@ def to_body_frame(
     if sequence.num_frames == 0:
         raise PreprocessError(f"{where}: empty sequence")
     origin = layout.body_frame.neck if origin is None else origin
-    joints = sequence.joints.astype(np.float64)
-    if reference == "per_frame":
-        rotation = body_axes(sequence.joints, layout, where=where)
-        centre = joints[:, 0, origin]
-    elif reference == "first_frame":
-        rotation = np.repeat(body_axes(sequence.joints[:1], layout, where=where), sequence.num_frames, axis=0)
-        centre = np.repeat(joints[:1, 0, origin], sequence.num_frames, axis=0)
-    else:
-        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
-    if not np.all(np.isfinite(centre)):
-        frame = int(np.flatnonzero(~np.all(np.isfinite(centre), axis=-1))[0])
-        raise PreprocessError(f"{where}: frame {frame}: origin joint '{layout.joint_names[origin]}' is missing")
-    local = np.einsum("tij,tmvj->tmvi", rotation, joints - centre[:, None, None, :])
-    return dataclasses.replace(sequence, joints=local.astype(np.float32))
+    joints = _body_frame_arrays(sequence.joints, layout.body_frame, origin, layout.joint_names[origin], reference, where)
+    return dataclasses.replace(sequence, joints=joints)
 
 
 # ---------------------------------------------------------------------------- 2D (image) body frame
+
+
+def _image_axes(person: np.ndarray, neck: int, pelvis: int, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`image_body_axes` of person 0's joints (T, V, C >= 2), ``neck`` and ``pelvis`` indexing V."""
+    y, length = _spine(person[:, :, :2].astype(np.float64), neck, pelvis, where, "2D body y axis")
+    axes = np.empty(y.shape[:1] + (2, 2))
+    axes[:, 0, 0] = y[:, 1]
+    axes[:, 0, 1] = -y[:, 0]
+    axes[:, 1] = y
+    return axes, length
 
 
 def image_body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> tuple[np.ndarray, np.ndarray]:
@@ -372,9 +434,24 @@ def image_body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequenc
     body = layout.body_frame
     if body is None:
         raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
-    y, length = _spine(joints[:, 0, :, :2].astype(np.float64), layout, where, "2D body y axis")
-    x = np.stack([y[:, 1], -y[:, 0]], axis=-1)
-    return np.stack([x, y], axis=1), length
+    return _image_axes(joints[:, 0], body.neck, body.pelvis, where)
+
+
+def _image_body_frame_arrays(
+    joints: np.ndarray, neck: int, pelvis: int, origin: int, origin_name: str, reference: str, where: str
+) -> np.ndarray:
+    """:func:`to_image_body_frame` on joints (T, M, V, C >= 2) -> float32 (T, M, V, C); the indices
+    point into V (any subset of a layout's joints that holds them)."""
+    if reference not in ("per_frame", "first_frame"):
+        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
+    frames = joints if reference == "per_frame" else joints[:1]
+    rotation, length = _image_axes(frames[:, 0], neck, pelvis, where)
+    centre = _origin_centre(frames[..., :2], origin, origin_name, where)
+    local = _rotate(rotation, joints[..., :2].astype(np.float64) - centre[:, None, None, :]) / length[:, None, None, None]
+    result = np.empty(joints.shape, dtype=np.float32)
+    result[..., :2] = local
+    result[..., 2:] = joints[..., 2:]
+    return result
 
 
 def to_image_body_frame(
@@ -399,24 +476,14 @@ def to_image_body_frame(
     where = f"sample '{sequence.sample_id}'"
     if sequence.num_frames == 0:
         raise PreprocessError(f"{where}: empty sequence")
-    if layout.body_frame is None:
+    body = layout.body_frame
+    if body is None:
         raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
-    origin = layout.body_frame.neck if origin is None else origin
-    if reference not in ("per_frame", "first_frame"):
-        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
-    frames = sequence.joints if reference == "per_frame" else sequence.joints[:1]
-    rotation, length = image_body_axes(frames, layout, where=where)
-    centre = frames[:, 0, origin, :2].astype(np.float64)
-    if not np.all(np.isfinite(centre)):
-        frame = int(np.flatnonzero(~np.all(np.isfinite(centre), axis=-1))[0])
-        raise PreprocessError(f"{where}: frame {frame}: origin joint '{layout.joint_names[origin]}' is missing")
-    if reference == "first_frame":
-        count = sequence.num_frames
-        rotation, length, centre = (np.repeat(value, count, axis=0) for value in (rotation, length, centre))
-    xy = sequence.joints[..., :2].astype(np.float64) - centre[:, None, None, :]
-    local = np.einsum("tij,tmvj->tmvi", rotation, xy) / length[:, None, None, None]
-    joints = np.concatenate([local, sequence.joints[..., 2:].astype(np.float64)], axis=-1)
-    return dataclasses.replace(sequence, joints=joints.astype(np.float32))
+    origin = body.neck if origin is None else origin
+    joints = _image_body_frame_arrays(
+        sequence.joints, body.neck, body.pelvis, origin, layout.joint_names[origin], reference, where
+    )
+    return dataclasses.replace(sequence, joints=joints)
 
 
 def project_to_image(
@@ -589,19 +656,38 @@ def partial_frames(sequence: Sequence, layout: Layout, group: str, normalize: st
     return group_seen & sequence.mask[:, 0, needed].all(axis=-1) if needed else group_seen
 
 
-def _carry_filled(filled: np.ndarray, sequence: Sequence, usable: np.ndarray, config: PreprocessConfig) -> np.ndarray:
-    """The filled flags (T, M, V) taken through the frame selection and resampling of :func:`preprocess`:
-    an output value is filled when an input it is interpolated from (with weight) was."""
-    # resample keeps a value observed only where both neighbours are: resampling "not filled"
-    # gives "filled" where either neighbour was.
-    carrier = make_sequence(sequence.sample_id, np.zeros(filled.shape + (3,), np.float32), ~filled, sequence.frame_time)
-    return ~resample(keep_frames(carrier, usable), config.num_frames, over=config.resample_over).mask
+def _columns(layout: Layout, group: str, normalize: str, channels: str) -> tuple[np.ndarray, int, dict[str, int]]:
+    """The joints :func:`preprocess` carries through resampling and normalisation: the group's
+    (first, in order) and those its normalisation reads (after them); returns the layout indices, the
+    group's size and where the normalisation joints sit among the carried ones. NTU pre-normalisation
+    looks at whole persons (its empty-frame rule), so it carries every joint."""
+    indices = list(group_indices(layout, group))
+    size = len(indices)
+    if normalize == "ntu":
+        return np.arange(layout.num_joints), size, {}
+    roles: dict[str, int] = {}
+    if normalize == "body_frame":
+        body = layout.body_frame
+        assert body is not None  # reference_joints has refused a layout without one
+        wanted = {"neck": body.neck, "pelvis": body.pelvis, "origin": group_origin(layout, group)}
+        if channels == "xyz":
+            wanted.update(left_shoulder=body.left_shoulder, right_shoulder=body.right_shoulder)
+        for role, joint in wanted.items():
+            if joint not in indices:
+                indices.append(joint)
+            roles[role] = indices.index(joint)
+    return np.asarray(indices, dtype=np.intp), size, roles
 
 
 def preprocess(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig = PreprocessConfig()) -> Sequence:
     """Raw whole-layout sequence -> sample of ``group``: (num_frames, M, V_group, 3), complete for
     every present person, in the body frame. Raises :class:`InvalidSequence` for too few usable
-    frames and :class:`PreprocessError` for geometry the body frame cannot use."""
+    frames and :class:`PreprocessError` for geometry the body frame cannot use.
+
+    Every output value depends only on its own joint and on the normalisation joints, so the steps
+    run on those joints alone (the group is cut out first, not last) and on arrays, with one
+    :class:`Sequence` built at the end; the results are those of the steps chained as listed above.
+    """
     where = f"sample '{sequence.sample_id}'"
     if sequence.joints.shape[2] != layout.num_joints:
         raise PreprocessError(
@@ -616,7 +702,8 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         )
     # Filled flags travel beside the steps (which change T), not inside the sequence.
     filled = sequence.filled if sequence.filled is not None and sequence.filled.any() else None
-    sequence = dataclasses.replace(sequence, filled=None)
+    if sequence.filled is not None:
+        sequence = dataclasses.replace(sequence, filled=None)
     if config.gaps.enabled:
         try:
             sequence, gap_filled = fill_gaps(sequence, layout, config.gaps)
@@ -639,21 +726,47 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
             f"(need >= {config.min_complete_frames})",
             reason=f"fewer than {config.min_complete_frames} {'usable' if config.partial else 'complete'} frames",
         )
-    kept = keep_frames(sequence, usable)
-    kept = resample(kept, config.num_frames, over=config.resample_over)
+    columns, size, roles = _columns(layout, group, config.normalize, sequence.channels)
+    kept = np.flatnonzero(usable)
+    joints, mask, frame_time = _resample_arrays(
+        sequence.joints[kept][:, :, columns], sequence.mask[kept][:, :, columns], sequence.frame_time[kept],
+        config.num_frames, config.resample_over, where,
+    )
     if config.normalize == "body_frame":
-        kept = to_body_frame(kept, layout, origin=group_origin(layout, group), reference=config.reference)
+        origin, origin_name = roles["origin"], layout.joint_names[columns[roles["origin"]]]
+        if sequence.channels == "xyz":
+            body = BodyFrameJoints(roles["neck"], roles["pelvis"], roles["left_shoulder"], roles["right_shoulder"])
+            joints = _body_frame_arrays(joints, body, origin, origin_name, config.reference, where)
+        else:
+            joints = _image_body_frame_arrays(
+                joints, roles["neck"], roles["pelvis"], origin, origin_name, config.reference, where
+            )
     elif config.normalize == "ntu":
-        kept = ntu_pre_normalize(kept, layout)
-    sample = select_group(kept, layout, group)
+        normalized = ntu_pre_normalize(
+            dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time), layout
+        )
+        joints, mask, frame_time = normalized.joints, normalized.mask, normalized.frame_time
+        columns = columns[list(group_indices(layout, group))]
+        joints, mask = joints[:, :, columns], mask[:, :, columns]
+    joints, mask = joints[:, :, :size], mask[:, :, :size]
+    carried = None
     if filled is not None:
-        carried = _carry_filled(filled, sequence, usable, config)[:, :, list(group_indices(layout, group))]
-        sample = dataclasses.replace(sample, filled=carried & sample.mask)
-    present = present_persons(sample.mask)
+        carried = _carry_filled(filled[kept][:, :, columns[:size]], frame_time_of=sequence.frame_time[kept],
+                                config=config, where=where) & mask
+    present = present_persons(mask)
     if config.partial:
-        if not np.isfinite(sample.joints[sample.mask]).all():
+        if not np.isfinite(joints[mask]).all():
             raise PreprocessError(f"{where}: group '{group}' has an observed joint without coordinates after preprocessing")
-        return sample
-    if not sample.mask[:, present].all() or not np.isfinite(sample.joints[:, present]).all():
+    elif not mask[:, present].all() or not np.isfinite(joints[:, present]).all():
         raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
-    return sample
+    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time, filled=carried)
+
+
+def _carry_filled(filled: np.ndarray, *, frame_time_of: np.ndarray, config: PreprocessConfig, where: str) -> np.ndarray:
+    """The kept frames' filled flags (T, M, V) taken through the resampling of :func:`preprocess`: an
+    output value is filled when an input it is interpolated from (with weight) was."""
+    # resample keeps a value observed only where both neighbours are: resampling "not filled"
+    # gives "filled" where either neighbour was.
+    values = np.zeros(filled.shape + (1,), np.float32)
+    _, not_filled, _ = _resample_arrays(values, ~filled, frame_time_of, config.num_frames, config.resample_over, where)
+    return ~not_filled

@@ -1,0 +1,638 @@
+"""FROZEN TEST-ONLY REFERENCE: a verbatim copy of ``jaxshift/preprocess.py`` as it was before its
+steps were rewritten for speed. ``tests/test_preprocess_equivalence.py`` checks, bit for bit, that the
+library's ``preprocess`` and steps still give what this copy gives. Never edit it to follow the library;
+never import it from library code.
+"""
+
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from jaxshift.dataset import Sequence, make_sequence
+from jaxshift.gaps import GapConfig, fill_gaps
+from jaxshift.skeleton import Layout, get_layout
+
+# Below this length (metres) a body axis has no direction: the frame cannot define a body frame.
+_DEGENERATE = 1e-6
+
+# Origin of the body frame per joint group (thesis 6.4.1): the neck, or the hand root joint
+# (the right hand's when both hands are used).
+GROUP_ORIGIN: dict[str, str] = {
+    "wholebody": "neck",
+    "body": "neck",
+    "hands": "right_hand_wrist",
+    "left_hand": "left_hand_wrist",
+    "right_hand": "right_hand_wrist",
+}
+
+
+class PreprocessError(ValueError):
+    """A sequence the steps cannot process; the message names the sample and the frame."""
+
+
+class InvalidSequence(PreprocessError):
+    """A sequence that is well formed but not usable (e.g. too few complete frames).
+
+    reason: a short, sample-independent text used to count drops in build summaries.
+    """
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How :func:`preprocess` turns a raw sequence into a sample.
+
+    num_frames: T of every output sample.
+    min_complete_frames: a sequence with fewer usable frames is invalid (thesis: 3).
+    normalize: ``body_frame`` (thesis), ``ntu`` (original Shift-GCN pre-normalisation) or ``none``.
+    reference: body-frame origin and axes taken in every frame (``per_frame``) or from the first
+        output frame and applied to all (``first_frame``).
+    resample_over: interpolate over ``frame_time`` (gaps left by dropped frames keep their length)
+        or over the kept frames' ``index`` (gaps collapse).
+    min_person_share: see :func:`main_persons` (only matters for M > 1).
+    gaps: gap filling (:mod:`jaxshift.gaps`), applied first; off by default.
+    partial: keep frames whose group is incomplete (see :func:`partial_frames`): missing joints
+        stay missing (NaN, mask False) in the sample, and the training loader feeds them as zeros.
+        Off by default (the thesis's complete-frame rule).
+    """
+
+    num_frames: int = 32
+    min_complete_frames: int = 3
+    normalize: Literal["body_frame", "ntu", "none"] = "body_frame"
+    reference: Literal["per_frame", "first_frame"] = "per_frame"
+    resample_over: Literal["time", "index"] = "time"
+    min_person_share: float = 0.5
+    gaps: GapConfig = GapConfig()
+    partial: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_person_share <= 1.0:
+            raise ValueError(f"min_person_share must be within 0..1, got {self.min_person_share}")
+        if self.num_frames < 1:
+            raise ValueError(f"num_frames must be >= 1, got {self.num_frames}")
+        if self.min_complete_frames < 1:
+            raise ValueError(f"min_complete_frames must be >= 1, got {self.min_complete_frames}")
+
+
+# ----------------------------------------------------------------------------------------- groups
+
+
+def group_indices(layout: Layout, group: str) -> tuple[int, ...]:
+    """Joint indices of ``group`` in ``layout``; the layout's own name means all its joints."""
+    if group == layout.name:
+        return tuple(range(layout.num_joints))
+    if group in layout.groups:
+        return tuple(layout.groups[group])
+    known = ", ".join([layout.name] + sorted(layout.groups))
+    raise KeyError(f"layout '{layout.name}' has no joint group '{group}'; known groups: {known}")
+
+
+def group_layout(layout: Layout, group: str) -> Layout:
+    """The layout of the joints that :func:`select_group` returns for ``group``."""
+    if group == layout.name:
+        return layout
+    indices = group_indices(layout, group)
+    try:
+        target = get_layout(group)
+    except KeyError:
+        raise KeyError(
+            f"group '{group}' of layout '{layout.name}' has no layout of its own; "
+            f"add a layout named '{group}' to jaxshift.skeleton.LAYOUTS"
+        ) from None
+    if target.num_joints != len(indices):
+        raise KeyError(
+            f"group '{group}' of layout '{layout.name}' has {len(indices)} joints, "
+            f"layout '{group}' has {target.num_joints}"
+        )
+    return target
+
+
+def group_origin(layout: Layout, group: str) -> int:
+    """Index (in ``layout``) of the joint the body frame puts at the origin for ``group``."""
+    name = GROUP_ORIGIN.get(group)
+    if name is not None and name in layout.joint_names:
+        return layout.index(name)
+    if layout.body_frame is None:
+        raise KeyError(f"layout '{layout.name}' defines no body frame, so group '{group}' has no origin joint")
+    return layout.body_frame.neck
+
+
+def select_group(sequence: Sequence, layout: Layout, group: str) -> Sequence:
+    """The joints of ``group`` only: joints (T, M, V_group, 3)."""
+    indices = list(group_indices(layout, group))
+    return dataclasses.replace(sequence, joints=sequence.joints[:, :, indices], mask=sequence.mask[:, :, indices])
+
+
+# ----------------------------------------------------------------------------------------- frames
+
+
+def present_persons(mask: np.ndarray) -> np.ndarray:
+    """mask: (T, M, V) -> (M,) bool, True for a person observed in at least one frame."""
+    return mask.any(axis=(0, 2))
+
+
+def complete_frames(mask: np.ndarray, joints: tuple[int, ...] | list[int] | None = None) -> np.ndarray:
+    """mask: (T, M, V) -> (T,) bool: every joint in ``joints`` (default all) is observed for every
+    person present in the sequence. A sequence with nobody in it has no complete frame."""
+    selected = mask if joints is None else mask[:, :, list(joints)]
+    present = present_persons(mask)
+    if not present.any():
+        return np.zeros(mask.shape[0], dtype=bool)
+    return selected[:, present].all(axis=(1, 2))
+
+
+def main_persons(
+    mask: np.ndarray, joints: tuple[int, ...] | list[int] | None = None, min_person_share: float = 0.5
+) -> np.ndarray:
+    """mask: (T, M, V) -> (M,) bool, the persons a sample keeps: person 0 when present, and every
+    other person whose ``joints`` are complete in at least ``min_person_share`` of the frames where
+    person 0's are."""
+    selected = mask if joints is None else mask[:, :, list(joints)]
+    complete = selected.all(axis=2)  # (T, M)
+    keep = present_persons(mask)
+    main_frames = complete[:, 0]
+    reference = int(main_frames.sum())
+    for person in range(1, mask.shape[1]):
+        if keep[person]:
+            shared = int((complete[:, person] & main_frames).sum())
+            keep[person] = reference > 0 and shared >= min_person_share * reference
+    return keep
+
+
+def drop_persons(sequence: Sequence, keep: np.ndarray) -> Sequence:
+    """Make the persons where ``keep`` (M,) is False absent (NaN, mask False)."""
+    mask = sequence.mask & keep[None, :, None]
+    joints = np.where(mask[..., None], sequence.joints, np.float32(np.nan)).astype(np.float32)
+    return dataclasses.replace(sequence, joints=joints, mask=mask)
+
+
+def keep_frames(sequence: Sequence, keep: np.ndarray) -> Sequence:
+    """The frames where ``keep`` (T,) is True, in order."""
+    return dataclasses.replace(
+        sequence, joints=sequence.joints[keep], mask=sequence.mask[keep], frame_time=sequence.frame_time[keep]
+    )
+
+
+def drop_incomplete_frames(sequence: Sequence, joints: tuple[int, ...] | list[int] | None = None) -> Sequence:
+    """Keep only the frames where ``joints`` (default all) are complete, see :func:`complete_frames`."""
+    return keep_frames(sequence, complete_frames(sequence.mask, joints))
+
+
+def is_valid(mask: np.ndarray, joints: tuple[int, ...] | list[int] | None = None, min_complete_frames: int = 3) -> bool:
+    """mask: (T, M, V). The thesis's validity: at least ``min_complete_frames`` complete frames."""
+    return int(complete_frames(mask, joints).sum()) >= min_complete_frames
+
+
+# --------------------------------------------------------------------------------------- resample
+
+
+def resample(sequence: Sequence, num_frames: int, *, over: Literal["time", "index"] = "time") -> Sequence:
+    """Linear interpolation to ``num_frames`` frames evenly spaced from the first to the last frame.
+
+    over="time": positions are ``frame_time`` (must strictly increase); over="index": 0..T-1.
+    The first and last output frames are the input's first and last frames exactly (one output
+    frame: the first). An output frame between two inputs is observed only where both neighbours
+    are. The output ``frame_time`` holds the resampling instants (evenly spaced between the first
+    and the last input timestamp); a one-frame input is repeated, every copy with its timestamp.
+    """
+    if num_frames < 1:
+        raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample to {num_frames} frames")
+    count = sequence.num_frames
+    if count == 0:
+        raise PreprocessError(f"sample '{sequence.sample_id}': cannot resample an empty sequence")
+    times = sequence.frame_time.astype(np.float64)
+    if over == "time":
+        bad_frames = ~np.isfinite(times)
+        bad_frames[1:] |= ~(np.diff(times) > 0)
+        if bad_frames.any():
+            bad = int(np.flatnonzero(bad_frames)[0])
+            previous = f"{times[bad - 1]} then " if bad else ""
+            raise PreprocessError(
+                f"sample '{sequence.sample_id}': frame {bad}: frame_time must be finite and strictly "
+                f"increasing to resample over time, got {previous}{times[bad]}"
+            )
+        positions = times
+    elif over == "index":
+        positions = np.arange(count, dtype=np.float64)
+    else:
+        raise PreprocessError(f"resample over must be 'time' or 'index', got {over!r}")
+    if count == 1:
+        picks = np.zeros(num_frames, dtype=np.int64)
+        return dataclasses.replace(
+            sequence,
+            joints=sequence.joints[picks],
+            mask=sequence.mask[picks],
+            frame_time=np.full(num_frames, times[0], dtype=np.float64),
+        )
+    targets = np.linspace(positions[0], positions[-1], num_frames)
+    if num_frames > 1:
+        targets[-1] = positions[-1]  # linspace can miss the end by one ulp
+    left = np.clip(np.searchsorted(positions, targets, side="right") - 1, 0, count - 2)
+    weight = (targets - positions[left]) / (positions[left + 1] - positions[left])
+    weight = np.clip(weight, 0.0, 1.0)
+    before = sequence.joints[left].astype(np.float64)
+    after = sequence.joints[left + 1].astype(np.float64)
+    w = weight[:, None, None, None]
+    # (1 - w) a + w b is exact at w = 0 and w = 1; where one side is NaN and has no weight, use the other.
+    joints = np.where(w == 0, before, np.where(w == 1, after, (1 - w) * before + w * after))
+    mask_before, mask_after = sequence.mask[left], sequence.mask[left + 1]
+    wm = weight[:, None, None]
+    mask = np.where(wm == 0, mask_before, np.where(wm == 1, mask_after, mask_before & mask_after))
+    joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
+    if over == "time":
+        frame_time = targets
+    else:
+        frame_time = np.interp(targets, positions, times)
+    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
+
+
+# ------------------------------------------------------------------------------------- body frame
+
+
+def _spine(person: np.ndarray, layout: Layout, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    """person: (T, V, D) -> unit pelvis -> neck vectors (T, D) and their lengths (T,); a frame where the
+    two coincide or one is missing is an error that names the ``axis`` it leaves undefined."""
+    body = layout.body_frame
+    assert body is not None
+    spine = person[:, body.neck] - person[:, body.pelvis]
+    length = np.linalg.norm(spine, axis=-1)
+    bad = ~np.isfinite(length) | (length < _DEGENERATE)
+    if bad.any():
+        frame = int(np.flatnonzero(bad)[0])
+        raise PreprocessError(f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the {axis} is undefined")
+    return spine / length[:, None], length
+
+
+def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> np.ndarray:
+    """Rotation into the thesis body frame, one per frame, from person 0.
+
+    joints: (T, M, V, 3) in ``layout``. Returns (T, 3, 3) whose ROWS are the body axes in input
+    coordinates: z = pelvis -> neck, x = left -> right shoulder made orthogonal to z, y = z cross x
+    (right-handed: x to the person's right, y forward out of the chest, z up the spine).
+    ``R @ (p - origin)`` expresses a point in the body frame.
+    """
+    body = layout.body_frame
+    if body is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    person = joints[:, 0].astype(np.float64)
+    z, _ = _spine(person, layout, where, "body z axis")
+    across = person[:, body.right_shoulder] - person[:, body.left_shoulder]
+    x = across - np.sum(across * z, axis=-1, keepdims=True) * z
+    x_length = np.linalg.norm(x, axis=-1)
+    bad = ~np.isfinite(x_length) | (x_length < _DEGENERATE)
+    if bad.any():
+        frame = int(np.flatnonzero(bad)[0])
+        raise PreprocessError(
+            f"{where}: frame {frame}: the shoulder line is missing or parallel to the spine, "
+            "so the body x axis is undefined"
+        )
+    x = x / x_length[:, None]
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+def to_body_frame(
+    sequence: Sequence,
+    layout: Layout,
+    *,
+    origin: int | None = None,
+    reference: Literal["per_frame", "first_frame"] = "per_frame",
+) -> Sequence:
+    """Express every joint of every person in the body frame of person 0 (thesis Section 6.4.1).
+
+    origin: the joint (index in ``layout``) put at the origin, default the neck; use
+    :func:`group_origin` for hand groups (hand root, rotated by the same body axes).
+    reference="per_frame": origin and axes of each frame; "first_frame": those of frame 0 for all.
+    Missing joints stay NaN. A 2D sequence (channels xy / xy_score) goes to :func:`to_image_body_frame`.
+    """
+    if sequence.channels != "xyz":
+        return to_image_body_frame(sequence, layout, origin=origin, reference=reference)
+    where = f"sample '{sequence.sample_id}'"
+    if layout.body_frame is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    if sequence.num_frames == 0:
+        raise PreprocessError(f"{where}: empty sequence")
+    origin = layout.body_frame.neck if origin is None else origin
+    joints = sequence.joints.astype(np.float64)
+    if reference == "per_frame":
+        rotation = body_axes(sequence.joints, layout, where=where)
+        centre = joints[:, 0, origin]
+    elif reference == "first_frame":
+        rotation = np.repeat(body_axes(sequence.joints[:1], layout, where=where), sequence.num_frames, axis=0)
+        centre = np.repeat(joints[:1, 0, origin], sequence.num_frames, axis=0)
+    else:
+        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
+    if not np.all(np.isfinite(centre)):
+        frame = int(np.flatnonzero(~np.all(np.isfinite(centre), axis=-1))[0])
+        raise PreprocessError(f"{where}: frame {frame}: origin joint '{layout.joint_names[origin]}' is missing")
+    local = np.einsum("tij,tmvj->tmvi", rotation, joints - centre[:, None, None, :])
+    return dataclasses.replace(sequence, joints=local.astype(np.float32))
+
+
+# ---------------------------------------------------------------------------- 2D (image) body frame
+
+
+def image_body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> tuple[np.ndarray, np.ndarray]:
+    """The 2D counterpart of :func:`body_axes`, per frame from person 0.
+
+    joints: (T, M, V, C >= 2) in ``layout``, image coordinates in the first two channels. Returns
+    rotations (T, 2, 2) whose ROWS are the axes in image coordinates, y = unit pelvis -> neck and
+    x = y turned a quarter turn clockwise in the (x, y) plane, so ``R @ (p - origin)`` puts the spine on
+    +y with a proper rotation (no mirroring); and the spine lengths (T,) |neck - pelvis|.
+    """
+    body = layout.body_frame
+    if body is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    y, length = _spine(joints[:, 0, :, :2].astype(np.float64), layout, where, "2D body y axis")
+    x = np.stack([y[:, 1], -y[:, 0]], axis=-1)
+    return np.stack([x, y], axis=1), length
+
+
+def to_image_body_frame(
+    sequence: Sequence,
+    layout: Layout,
+    *,
+    origin: int | None = None,
+    reference: Literal["per_frame", "first_frame"] = "per_frame",
+) -> Sequence:
+    """The body frame of a 2D sequence (channels ``xy`` or ``xy_score``): x, y of every joint of every
+    person, relative to person 0's ``origin`` joint (default the neck), turned by the image-plane rotation
+    of :func:`image_body_axes` that puts person 0's pelvis -> neck on +y, and divided by that
+    pelvis-neck length. A third (score) channel passes through untouched.
+
+    Why: 2D keypoints have no depth to take a 3D body frame from, and their units are pixels, so the
+    position in the image, the camera's roll and the person's distance (size in pixels) would all be
+    learned as if they were the action. Origin, rotation and scale remove exactly those three and keep
+    the rest of the image-plane geometry (handedness included: a rotation, never a mirror; for an
+    upright person facing the camera x then points to the person's right, as in the 3D body frame).
+    reference: per frame, or frame 0's origin, rotation and scale for every frame (global motion kept).
+    """
+    where = f"sample '{sequence.sample_id}'"
+    if sequence.num_frames == 0:
+        raise PreprocessError(f"{where}: empty sequence")
+    if layout.body_frame is None:
+        raise PreprocessError(f"{where}: layout '{layout.name}' defines no body frame")
+    origin = layout.body_frame.neck if origin is None else origin
+    if reference not in ("per_frame", "first_frame"):
+        raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
+    frames = sequence.joints if reference == "per_frame" else sequence.joints[:1]
+    rotation, length = image_body_axes(frames, layout, where=where)
+    centre = frames[:, 0, origin, :2].astype(np.float64)
+    if not np.all(np.isfinite(centre)):
+        frame = int(np.flatnonzero(~np.all(np.isfinite(centre), axis=-1))[0])
+        raise PreprocessError(f"{where}: frame {frame}: origin joint '{layout.joint_names[origin]}' is missing")
+    if reference == "first_frame":
+        count = sequence.num_frames
+        rotation, length, centre = (np.repeat(value, count, axis=0) for value in (rotation, length, centre))
+    xy = sequence.joints[..., :2].astype(np.float64) - centre[:, None, None, :]
+    local = np.einsum("tij,tmvj->tmvi", rotation, xy) / length[:, None, None, None]
+    joints = np.concatenate([local, sequence.joints[..., 2:].astype(np.float64)], axis=-1)
+    return dataclasses.replace(sequence, joints=joints.astype(np.float32))
+
+
+def project_to_image(
+    sequence: Sequence, intrinsics: tuple[float, float, float, float], *, y_up: bool = True
+) -> Sequence:
+    """3D camera-space joints (channels ``xyz``, metres, z > 0 in front of the camera) -> the pixels a
+    pinhole camera with ``intrinsics`` (cx, cy, fx, fy) sees: u = cx + fx x / z, v = cy -+ fy y / z
+    (minus when the source's y points up, as Kinect camera space does, since image rows grow down).
+    The result has channels ``xy``; a missing joint stays missing, an observed one with z <= 0 is an error.
+    """
+    where = f"sample '{sequence.sample_id}'"
+    if sequence.channels != "xyz":
+        raise PreprocessError(f"{where}: projection needs 3D joints (channels xyz), got channels '{sequence.channels}'")
+    cx, cy, fx, fy = (float(value) for value in intrinsics)
+    joints = sequence.joints.astype(np.float64)
+    z = joints[..., 2]
+    behind = sequence.mask & ~(z > 0)
+    if behind.any():
+        frame, person, joint = (int(i) for i in np.argwhere(behind)[0])
+        raise PreprocessError(f"{where}: frame {frame}: person {person} joint {joint} has z = {z[frame, person, joint]:.3g}; "
+                              "a pinhole projection needs z > 0 (in front of the camera)")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = cx + fx * joints[..., 0] / z
+        v = cy + (-fy if y_up else fy) * joints[..., 1] / z
+    pixels = np.where(sequence.mask[..., None], np.stack([u, v], axis=-1), np.nan)
+    return dataclasses.replace(sequence, joints=pixels.astype(np.float32), channels="xy")
+
+
+# ------------------------------------------------------------------------ NTU pre-normalisation
+
+
+def rotation_onto(vector: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The original's rotation_matrix(cross(v, t), angle(v, t)): turns ``vector`` onto ``target``
+    about their common normal (identity when they are already parallel, as there)."""
+    axis = np.cross(vector, target)
+    norms = np.linalg.norm(vector) * np.linalg.norm(target)
+    angle = np.arccos(np.clip(np.dot(vector, target) / norms, -1.0, 1.0)) if norms > 0 else 0.0
+    if np.abs(axis).sum() < 1e-6 or abs(angle) < 1e-6:
+        return np.eye(3)
+    axis = axis / np.linalg.norm(axis)
+    a = np.cos(angle / 2.0)
+    b, c, d = -axis * np.sin(angle / 2.0)
+    aa, bb, cc, dd = a * a, b * b, c * c, d * d
+    bc, ad, ac, ab, bd, cd = b * c, a * d, a * c, a * b, b * d, c * d
+    return np.array(
+        [
+            [aa + bb - cc - dd, 2 * (bc + ad), 2 * (bd - ac)],
+            [2 * (bc - ad), aa + cc - bb - dd, 2 * (cd + ab)],
+            [2 * (bd + ac), 2 * (cd - ab), aa + dd - bb - cc],
+        ]
+    )
+
+
+def ntu_pre_normalize(
+    sequence: Sequence,
+    layout: Layout | None = None,
+    *,
+    center: str = "spine_mid",
+    z_axis: tuple[str, str] = ("spine_base", "spine_mid"),
+    x_axis: tuple[str, str] = ("left_shoulder", "right_shoulder"),
+    pad_to: int | None = None,
+) -> Sequence:
+    """The original Shift-GCN ``pre_normalization`` (data_gen/preprocess.py), on NaN/mask data.
+
+    1. Per person: if its first frame is empty, move its non-empty frames to the front; fill its
+       trailing empty frames by repeating its frames from the start (``pad_to`` first extends the
+       sequence with empty frames, as the original's zero-filled 300-frame arrays).
+    2. Subtract, per frame, person 0's ``center`` joint from every observed joint of every person
+       (nothing is subtracted in a frame where it is unobserved, as the original's zeros).
+    3. Rotate all so that person 0's ``z_axis`` bone at frame 0 is parallel to +z.
+    4. Then so that person 0's ``x_axis`` bone (right minus left shoulder) at frame 0 is parallel
+       to +x (about the common normal, as the original: the z alignment is not kept exactly).
+    A frame is empty for a person when none of its joints is observed. ``frame_time`` is shared by
+    the persons, so it stays as it is (padded frames continue the last timestamp in steps of one).
+    """
+    layout = get_layout("ntu") if layout is None else layout
+    where = f"sample '{sequence.sample_id}'"
+    try:
+        centre_index = layout.index(center)
+        z_from, z_to = (layout.index(name) for name in z_axis)
+        x_from, x_to = (layout.index(name) for name in x_axis)
+    except KeyError as error:
+        raise PreprocessError(f"{where}: NTU pre-normalisation: {error.args[0]}") from None
+    joints = sequence.joints.astype(np.float64)
+    mask = sequence.mask.copy()
+    frame_time = sequence.frame_time.astype(np.float64)
+    if pad_to is not None and pad_to > sequence.num_frames:
+        extra = pad_to - sequence.num_frames
+        joints = np.concatenate([joints, np.full((extra,) + joints.shape[1:], np.nan)])
+        mask = np.concatenate([mask, np.zeros((extra,) + mask.shape[1:], dtype=bool)])
+        last = frame_time[-1] if len(frame_time) else -1.0
+        frame_time = np.concatenate([frame_time, last + 1.0 + np.arange(extra)])
+    num_frames = joints.shape[0]
+    for person in range(joints.shape[1]):
+        filled = mask[:, person].any(axis=-1)
+        if not filled.any():
+            continue
+        if not filled[0]:
+            order = np.concatenate([np.flatnonzero(filled), np.flatnonzero(~filled)])
+            joints[:, person] = joints[order, person]
+            mask[:, person] = mask[order, person]
+            filled = filled[order]
+        empty = np.flatnonzero(~filled)
+        if len(empty):
+            start = int(empty[0])
+            if not filled[start:].any():
+                # The original repeats frames 0..start-1 over the empty tail.
+                source = np.arange(num_frames - start) % start
+                joints[start:, person] = joints[source, person]
+                mask[start:, person] = mask[source, person]
+    main = mask[:, 0].any()
+    if not main:
+        raise PreprocessError(f"{where}: person 0 is never observed; NTU pre-normalisation needs it")
+    centre = np.where(mask[:, 0, centre_index, None], joints[:, 0, centre_index], 0.0)
+    joints = joints - centre[:, None, None, :]
+    for (start, stop), target in (((z_from, z_to), np.array([0.0, 0.0, 1.0])), ((x_from, x_to), np.array([1.0, 0.0, 0.0]))):
+        if not (mask[0, 0, start] and mask[0, 0, stop]):
+            raise PreprocessError(
+                f"{where}: frame 0: joints '{layout.joint_names[start]}' and '{layout.joint_names[stop]}' "
+                "of person 0 must be observed to align the axes"
+            )
+        rotation = rotation_onto(joints[0, 0, stop] - joints[0, 0, start], target)
+        joints = np.einsum("ij,tmvj->tmvi", rotation, joints)
+    joints = np.where(mask[..., None], joints, np.nan).astype(np.float32)
+    return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time)
+
+
+# --------------------------------------------------------------------------------------- pipeline
+
+
+def reference_joints(layout: Layout, normalize: str, channels: str = "xyz") -> tuple[int, ...]:
+    """The joints of person 0 that normalisation ``normalize`` needs in every kept frame (for 2D
+    ``channels`` the body frame needs only neck and pelvis; the NTU one is 3D only)."""
+    if normalize == "body_frame":
+        body = layout.body_frame
+        if body is None:
+            raise PreprocessError(f"layout '{layout.name}' defines no body frame; use normalize: none or ntu")
+        if channels != "xyz":
+            return (body.neck, body.pelvis)
+        return (body.neck, body.pelvis, body.left_shoulder, body.right_shoulder)
+    if normalize == "ntu" and channels != "xyz":
+        raise PreprocessError(f"normalize: ntu rotates 3D joints; channels '{channels}' are 2D: use body_frame or none")
+    if normalize == "ntu":
+        missing = [n for n in ("spine_base", "spine_mid", "left_shoulder", "right_shoulder") if n not in layout.joint_names]
+        if missing:
+            raise PreprocessError(f"normalize: ntu needs joints {missing}, which layout '{layout.name}' lacks")
+        return tuple(layout.index(n) for n in ("spine_base", "spine_mid", "left_shoulder", "right_shoulder"))
+    if normalize == "none":
+        return ()
+    raise PreprocessError(f"normalize must be 'body_frame', 'ntu' or 'none', got {normalize!r}")
+
+
+def usable_frames(sequence: Sequence, layout: Layout, group: str, normalize: str = "body_frame") -> np.ndarray:
+    """(T,) bool: the group is complete and person 0's normalisation joints are observed."""
+    complete = complete_frames(sequence.mask, group_indices(layout, group))
+    needed = list(reference_joints(layout, normalize, sequence.channels))
+    if needed:
+        complete &= sequence.mask[:, 0, needed].all(axis=-1)
+    return complete
+
+
+def partial_frames(sequence: Sequence, layout: Layout, group: str, normalize: str = "body_frame") -> np.ndarray:
+    """(T,) bool: frames that can be normalised and hold some of the group: person 0's normalisation
+    joints and, for the body frame, the group's origin joint are observed (the rule of
+    ``PreprocessConfig.partial``; a frame lacking them has no coordinate frame to put the group in)."""
+    needed = list(reference_joints(layout, normalize))
+    if normalize == "body_frame":
+        needed.append(group_origin(layout, group))
+    group_seen = sequence.mask[:, 0, list(group_indices(layout, group))].any(axis=-1)
+    return group_seen & sequence.mask[:, 0, needed].all(axis=-1) if needed else group_seen
+
+
+def _carry_filled(filled: np.ndarray, sequence: Sequence, usable: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """The filled flags (T, M, V) taken through the frame selection and resampling of :func:`preprocess`:
+    an output value is filled when an input it is interpolated from (with weight) was."""
+    # resample keeps a value observed only where both neighbours are: resampling "not filled"
+    # gives "filled" where either neighbour was.
+    carrier = make_sequence(sequence.sample_id, np.zeros(filled.shape + (3,), np.float32), ~filled, sequence.frame_time)
+    return ~resample(keep_frames(carrier, usable), config.num_frames, over=config.resample_over).mask
+
+
+def preprocess(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig = PreprocessConfig()) -> Sequence:
+    """Raw whole-layout sequence -> sample of ``group``: (num_frames, M, V_group, 3), complete for
+    every present person, in the body frame. Raises :class:`InvalidSequence` for too few usable
+    frames and :class:`PreprocessError` for geometry the body frame cannot use."""
+    where = f"sample '{sequence.sample_id}'"
+    if sequence.joints.shape[2] != layout.num_joints:
+        raise PreprocessError(
+            f"{where}: has {sequence.joints.shape[2]} joints, layout '{layout.name}' has {layout.num_joints}"
+        )
+    inconsistent = sequence.mask & ~np.isfinite(sequence.joints).all(axis=-1)
+    if inconsistent.any():
+        frame, person, joint = (int(i) for i in np.argwhere(inconsistent)[0])
+        raise PreprocessError(
+            f"{where}: frame {frame}: person {person} joint '{layout.joint_names[joint]}' is marked observed "
+            "but its coordinates are not finite"
+        )
+    # Filled flags travel beside the steps (which change T), not inside the sequence.
+    filled = sequence.filled if sequence.filled is not None and sequence.filled.any() else None
+    sequence = dataclasses.replace(sequence, filled=None)
+    if config.gaps.enabled:
+        try:
+            sequence, gap_filled = fill_gaps(sequence, layout, config.gaps)
+        except ValueError as error:
+            raise PreprocessError(str(error)) from None
+        filled = gap_filled if filled is None else filled | gap_filled
+    if sequence.joints.shape[1] > 1:
+        keep = main_persons(sequence.mask, group_indices(layout, group), config.min_person_share)
+        if not np.array_equal(keep, present_persons(sequence.mask)):
+            sequence = drop_persons(sequence, keep)
+    if config.partial:
+        usable = partial_frames(sequence, layout, group, config.normalize)
+    else:
+        usable = usable_frames(sequence, layout, group, config.normalize)
+    count = int(usable.sum())
+    if count < config.min_complete_frames:
+        what = "show part of the" if config.partial else "have a complete"
+        raise InvalidSequence(
+            f"{where}: {count} of {sequence.num_frames} frames {what} '{group}' group "
+            f"(need >= {config.min_complete_frames})",
+            reason=f"fewer than {config.min_complete_frames} {'usable' if config.partial else 'complete'} frames",
+        )
+    kept = keep_frames(sequence, usable)
+    kept = resample(kept, config.num_frames, over=config.resample_over)
+    if config.normalize == "body_frame":
+        kept = to_body_frame(kept, layout, origin=group_origin(layout, group), reference=config.reference)
+    elif config.normalize == "ntu":
+        kept = ntu_pre_normalize(kept, layout)
+    sample = select_group(kept, layout, group)
+    if filled is not None:
+        carried = _carry_filled(filled, sequence, usable, config)[:, :, list(group_indices(layout, group))]
+        sample = dataclasses.replace(sample, filled=carried & sample.mask)
+    present = present_persons(sample.mask)
+    if config.partial:
+        if not np.isfinite(sample.joints[sample.mask]).all():
+            raise PreprocessError(f"{where}: group '{group}' has an observed joint without coordinates after preprocessing")
+        return sample
+    if not sample.mask[:, present].all() or not np.isfinite(sample.joints[:, present]).all():
+        raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
+    return sample
