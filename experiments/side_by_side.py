@@ -254,11 +254,11 @@ def worker_main(side: str, threads: int) -> int:
     """Serve requests from stdin, one JSON object per line, answering on the original stdout; anything
     the libraries print goes to stderr."""
     from experiments.benchmark import Case
-    from jaxshift.host_memory import configure_host_memory
+    from jaxshift import tuning
 
     replies = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
-    host_memory = configure_host_memory()  # before JAX (or torch) allocates, as the benchmark runs
+    host_memory = tuning.configure(keep_freed_memory=True).host_memory  # before JAX (or torch) allocates, as the benchmark runs
     backend = JaxSide(threads) if side == "jax" else TorchSide(threads)
     for line in sys.stdin:
         request = json.loads(line)
@@ -291,9 +291,9 @@ def worker_main(side: str, threads: int) -> int:
     return 0
 
 
-def _worker_start(cpus: set[int]) -> None:
-    """In the worker, before it runs Python: its CPUs, and (Linux) a SIGTERM when the parent dies, so a
-    killed benchmark leaves no worker computing on."""
+def _worker_start(cpus: set[int], parent: int) -> None:
+    """The worker's first step, before JAX or torch start their threads: its CPUs, and (Linux) a
+    SIGTERM when the parent dies, so a killed benchmark leaves no worker computing on."""
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, cpus)
     if sys.platform.startswith("linux"):
@@ -301,6 +301,8 @@ def _worker_start(cpus: set[int]) -> None:
         import signal
 
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        sys.exit(1)
 
 
 class Worker:
@@ -308,14 +310,14 @@ class Worker:
 
     def __init__(self, side: str, threads: int, cpus: set[int]) -> None:
         self.side = side
-        command = [sys.executable, "-m", "experiments.side_by_side", "--worker", side, "--threads", str(threads)]
-        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                        preexec_fn=lambda: _worker_start(cpus))
+        command = [sys.executable, "-m", "experiments.side_by_side", "--worker", side, "--threads", str(threads),
+                   "--cpus", ",".join(str(cpu) for cpu in sorted(cpus)), "--parent", str(os.getpid())]
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.info = self.request(op="hello")
 
     @property
     def pid(self) -> int:
-        return self.process.pid  # the exec'd interpreter keeps the pid (a huge-page restart is an exec)
+        return self.process.pid  # a huge-page restart is an exec: the pid stays
 
     def request(self, **message: object) -> dict:
         assert self.process.stdin is not None and self.process.stdout is not None
@@ -506,12 +508,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.side_by_side", description=argparse.SUPPRESS)
     parser.add_argument("--worker", choices=["jax", "torch"], required=True)
     parser.add_argument("--threads", type=int, required=True)
+    parser.add_argument("--cpus", required=True, help="comma-separated CPU ids")
+    parser.add_argument("--parent", type=int, required=True)
     args = parser.parse_args(argv)
+    _worker_start({int(cpu) for cpu in args.cpus.split(",")}, args.parent)
     return worker_main(args.worker, args.threads)
 
 
 if __name__ == "__main__":
-    from jaxshift.host_memory import restart_with_huge_pages
+    from experiments import cli
 
-    restart_with_huge_pages()
-    sys.exit(main())
+    sys.exit(cli.run(main, huge_pages=True))
