@@ -244,7 +244,7 @@ def _resample_arrays(
     times = frame_time.astype(np.float64)
     if over == "time":
         bad_frames = ~np.isfinite(times)
-        bad_frames[1:] |= ~(np.diff(times) > 0)
+        bad_frames[1:] |= ~(times[1:] - times[:-1] > 0)
         if bad_frames.any():
             bad = int(np.flatnonzero(bad_frames)[0])
             previous = f"{times[bad - 1]} then " if bad else ""
@@ -260,40 +260,67 @@ def _resample_arrays(
     if count == 1:
         picks = np.zeros(num_frames, dtype=np.int64)
         return joints[picks], mask[picks], np.full(num_frames, times[0], dtype=np.float64)
-    targets = np.linspace(positions[0], positions[-1], num_frames)
+    targets = _linspace(positions[0], positions[-1], num_frames)
     if num_frames > 1:
         targets[-1] = positions[-1]  # linspace can miss the end by one ulp
-    left = np.clip(np.searchsorted(positions, targets, side="right") - 1, 0, count - 2)
+    left = np.minimum(np.maximum(np.searchsorted(positions, targets, side="right") - 1, 0), count - 2)
     right = left + 1
     weight = (targets - positions[left]) / (positions[right] - positions[left])
-    weight = np.clip(weight, 0.0, 1.0)
-    wide = joints.astype(np.float64)
+    weight = np.minimum(np.maximum(weight, 0.0), 1.0)
+    # Rows of (frame, everything else) keep the inner loops long on these small arrays.
+    wide = joints.reshape(count, -1).astype(np.float64)
     before, after = wide[left], wide[right]
-    w = weight[:, None, None, None]
+    w = weight[:, None]
     # (1 - w) a + w b is exact at w = 0 and w = 1; where one side is NaN and has no weight, use the other.
     values = (1 - w) * before + w * after
-    mask_before, mask_after = mask[left], mask[right]
+    flat_mask = mask.reshape(count, -1)
+    mask_before, mask_after = flat_mask[left], flat_mask[right]
     observed = mask_before & mask_after
-    at_after, at_before = weight == 1, weight == 0
-    if at_after.any():
-        values[at_after] = after[at_after]
-        observed[at_after] = mask_after[at_after]
-    if at_before.any():
-        values[at_before] = before[at_before]
-        observed[at_before] = mask_before[at_before]
-    values[~observed] = np.nan
+    for rows, values_there, mask_there in ((weight == 1, after, mask_after), (weight == 0, before, mask_before)):
+        if rows.any():
+            values[rows] = values_there[rows]
+            observed[rows] = mask_there[rows]
+    values = values.reshape((num_frames,) + joints.shape[1:])
+    observed = observed.reshape((num_frames,) + mask.shape[1:])
+    np.copyto(values, np.nan, where=~observed[..., None])
     resampled_time = targets if over == "time" else np.interp(targets, positions, times)
     return values.astype(np.float32), observed, resampled_time
 
 
+def _linspace(start: float, stop: float, num: int) -> np.ndarray:
+    """``np.linspace(start, stop, num)`` for float64 scalars, with its arithmetic (so the same values)
+    but without its argument handling, which costs more than the arithmetic on a few frames."""
+    y = np.arange(num, dtype=np.float64)
+    delta = np.float64(stop) - np.float64(start)
+    div = num - 1
+    if div > 0:
+        step = delta / div
+        if step == 0:  # denormal spans, as linspace handles them
+            y /= div
+            y *= delta
+        else:
+            y *= step
+    else:
+        y = y * delta
+    y += start
+    if num > 1:
+        y[-1] = stop
+    return y
+
+
 # ------------------------------------------------------------------------------------- body frame
+
+
+def _norm(vectors: np.ndarray) -> np.ndarray:
+    """(T, D) -> (T,) Euclidean lengths, computed as ``np.linalg.norm(vectors, axis=-1)`` computes them."""
+    return np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
 
 
 def _spine(person: np.ndarray, neck: int, pelvis: int, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
     """person: (T, V, D) float64 -> unit pelvis -> neck vectors (T, D) and their lengths (T,); a frame
     where the two coincide or one is missing is an error that names the ``axis`` it leaves undefined."""
     spine = person[:, neck] - person[:, pelvis]
-    length = np.linalg.norm(spine, axis=-1)
+    length = _norm(spine)
     bad = ~np.isfinite(length) | (length < _DEGENERATE)
     if bad.any():
         frame = int(np.flatnonzero(bad)[0])
@@ -305,8 +332,8 @@ def _axes(person: np.ndarray, body: BodyFrameJoints, where: str) -> np.ndarray:
     """:func:`body_axes` of person 0's joints (T, V, 3) float64, ``body`` indexing into V."""
     z, _ = _spine(person, body.neck, body.pelvis, where, "body z axis")
     across = person[:, body.right_shoulder] - person[:, body.left_shoulder]
-    x = across - np.sum(across * z, axis=-1, keepdims=True) * z
-    x_length = np.linalg.norm(x, axis=-1)
+    x = across - np.add.reduce(across * z, axis=-1, keepdims=True) * z
+    x_length = _norm(x)
     bad = ~np.isfinite(x_length) | (x_length < _DEGENERATE)
     if bad.any():
         frame = int(np.flatnonzero(bad)[0])
@@ -343,18 +370,19 @@ def _rotate(rotation: np.ndarray, points: np.ndarray) -> np.ndarray:
     frame's matrix. Equals ``np.einsum("tij,tmvj->tmvi", ...)`` bit for bit: the terms are summed in
     the order einsum's kernel sums them (first, last, then the middle one for D = 3), onto a zero
     (so a sum of zeros is +0, never -0)."""
-    rows = rotation[:, None, None]  # (T, 1, 1, D, D)
+    rows = rotation[:, None]  # (T, 1, D, D)
     size = points.shape[-1]
     order = (0, 2, 1) if size == 3 else tuple(range(size))
-    components = [points[..., j] for j in range(size)]
-    local = np.empty(points.shape)
+    flat = points.reshape(points.shape[0], -1, size)
+    components = [flat[..., j] for j in range(size)]
+    local = np.empty(flat.shape)
     for i in range(size):
         total = rows[..., i, order[0]] * components[order[0]]
         for j in order[1:]:
             total = total + rows[..., i, j] * components[j]
         local[..., i] = total
     local += 0.0
-    return local
+    return local.reshape(points.shape)
 
 
 def _origin_centre(frames: np.ndarray, origin: int, origin_name: str, where: str) -> np.ndarray:
@@ -656,27 +684,89 @@ def partial_frames(sequence: Sequence, layout: Layout, group: str, normalize: st
     return group_seen & sequence.mask[:, 0, needed].all(axis=-1) if needed else group_seen
 
 
-def _columns(layout: Layout, group: str, normalize: str, channels: str) -> tuple[np.ndarray, int, dict[str, int]]:
-    """The joints :func:`preprocess` carries through resampling and normalisation: the group's
-    (first, in order) and those its normalisation reads (after them); returns the layout indices, the
-    group's size and where the normalisation joints sit among the carried ones. NTU pre-normalisation
-    looks at whole persons (its empty-frame rule), so it carries every joint."""
+@dataclass(frozen=True)
+class _Plan:
+    """Index arrays :func:`preprocess` needs for one layout, group and normalisation.
+
+    group: the group's joints. columns: the joints carried through resampling and normalisation,
+    the group's first (``size`` of them), then those the normalisation reads; ``roles`` says where
+    those sit among the columns. NTU pre-normalisation looks at whole persons (its empty-frame rule),
+    so it carries every joint. complete: the group's and person 0's normalisation joints (one person:
+    a usable frame has all of them). partial_needed: those :func:`partial_frames` asks of person 0.
+    """
+
+    group: np.ndarray
+    columns: np.ndarray
+    size: int
+    roles: dict[str, int]
+    complete: np.ndarray
+    partial_needed: np.ndarray
+
+
+def _make_plan(layout: Layout, group: str, normalize: str, channels: str) -> _Plan:
     indices = list(group_indices(layout, group))
-    size = len(indices)
-    if normalize == "ntu":
-        return np.arange(layout.num_joints), size, {}
-    roles: dict[str, int] = {}
+    needed = reference_joints(layout, normalize, channels)
+    partial_needed = list(reference_joints(layout, normalize))
     if normalize == "body_frame":
+        partial_needed.append(group_origin(layout, group))
+    size = len(indices)
+    roles: dict[str, int] = {}
+    columns = list(indices)
+    if normalize == "ntu":
+        columns = list(range(layout.num_joints))
+    elif normalize == "body_frame":
         body = layout.body_frame
         assert body is not None  # reference_joints has refused a layout without one
         wanted = {"neck": body.neck, "pelvis": body.pelvis, "origin": group_origin(layout, group)}
         if channels == "xyz":
             wanted.update(left_shoulder=body.left_shoulder, right_shoulder=body.right_shoulder)
         for role, joint in wanted.items():
-            if joint not in indices:
-                indices.append(joint)
-            roles[role] = indices.index(joint)
-    return np.asarray(indices, dtype=np.intp), size, roles
+            if joint not in columns:
+                columns.append(joint)
+            roles[role] = columns.index(joint)
+    as_array = lambda values: np.asarray(values, dtype=np.intp)  # noqa: E731
+    return _Plan(as_array(indices), as_array(columns), size, roles,
+                 as_array(sorted(set(indices) | set(needed))), as_array(partial_needed))
+
+
+# Plans of the (layout, group, normalisation, channels) seen so far: a memo of derived constants,
+# checked against the layout object itself, so it never changes a result.
+_PLANS: dict[tuple[int, str, str, str], tuple[Layout, _Plan]] = {}
+
+
+def _plan(layout: Layout, group: str, normalize: str, channels: str) -> _Plan:
+    key = (id(layout), group, normalize, channels)
+    known = _PLANS.get(key)
+    if known is not None and known[0] is layout:
+        return known[1]
+    plan = _make_plan(layout, group, normalize, channels)
+    if len(_PLANS) >= 256:
+        _PLANS.clear()
+    _PLANS[key] = (layout, plan)
+    return plan
+
+
+def _usable(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig) -> tuple[np.ndarray, _Plan]:
+    """:func:`usable_frames` (or :func:`partial_frames` with ``config.partial``) and the plan."""
+    try:
+        plan = _plan(layout, group, config.normalize, sequence.channels)
+    except (KeyError, PreprocessError):
+        # The steps themselves raise the error, in their order.
+        (partial_frames if config.partial else usable_frames)(sequence, layout, group, config.normalize)
+        raise
+    mask = sequence.mask
+    if config.partial:
+        usable = np.logical_or.reduce(mask[:, 0, plan.group], axis=-1)
+        if len(plan.partial_needed):
+            usable &= np.logical_and.reduce(mask[:, 0, plan.partial_needed], axis=-1)
+    elif mask.shape[1] == 1:
+        if np.any(mask):
+            usable = np.logical_and.reduce(mask[:, 0, plan.complete], axis=-1)
+        else:
+            usable = np.zeros(mask.shape[0], dtype=bool)
+    else:
+        usable = usable_frames(sequence, layout, group, config.normalize)
+    return usable, plan
 
 
 def preprocess(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig = PreprocessConfig()) -> Sequence:
@@ -714,11 +804,8 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         keep = main_persons(sequence.mask, group_indices(layout, group), config.min_person_share)
         if not np.array_equal(keep, present_persons(sequence.mask)):
             sequence = drop_persons(sequence, keep)
-    if config.partial:
-        usable = partial_frames(sequence, layout, group, config.normalize)
-    else:
-        usable = usable_frames(sequence, layout, group, config.normalize)
-    count = int(usable.sum())
+    usable, plan = _usable(sequence, layout, group, config)
+    count = int(np.count_nonzero(usable))
     if count < config.min_complete_frames:
         what = "show part of the" if config.partial else "have a complete"
         raise InvalidSequence(
@@ -726,7 +813,7 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
             f"(need >= {config.min_complete_frames})",
             reason=f"fewer than {config.min_complete_frames} {'usable' if config.partial else 'complete'} frames",
         )
-    columns, size, roles = _columns(layout, group, config.normalize, sequence.channels)
+    columns, size, roles = plan.columns, plan.size, plan.roles
     kept = np.flatnonzero(usable)
     joints, mask, frame_time = _resample_arrays(
         sequence.joints[kept][:, :, columns], sequence.mask[kept][:, :, columns], sequence.frame_time[kept],
@@ -746,7 +833,7 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
             dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time), layout
         )
         joints, mask, frame_time = normalized.joints, normalized.mask, normalized.frame_time
-        columns = columns[list(group_indices(layout, group))]
+        columns = plan.group
         joints, mask = joints[:, :, columns], mask[:, :, columns]
     joints, mask = joints[:, :, :size], mask[:, :, :size]
     carried = None
