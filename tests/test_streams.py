@@ -220,11 +220,12 @@ def test_score_checkpoint_applies_the_trained_stream_and_refuses_another(tmp_pat
 def test_every_shipped_experiment_config_loads():
     from pathlib import Path
 
-    from experiments import fusion_search, reproduce
+    from experiments import fusion_search, partial, reproduce
     from jaxshift.config import load_yaml, to_dict
 
     folder = Path(__file__).resolve().parents[1] / "experiments" / "configs"
-    kinds = {"fusion": fusion_search.FusionSearchConfig, "reproduce": reproduce.ReproduceConfig}
+    kinds = {"fusion": fusion_search.FusionSearchConfig, "reproduce": reproduce.ReproduceConfig,
+             "partial": partial.PartialConfig}
     loaded = {path.stem: load_yaml(kinds.get(path.stem.split("_")[0], train.TrainConfig), path)
               for path in sorted(folder.glob("*.yaml"))}
     streams = {name: loaded[f"nw_ucla_{name}"] for name in INPUT_STREAMS}
