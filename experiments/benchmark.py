@@ -70,10 +70,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import model, optim, realtime, train
+from jaxshift import model, optim, realtime, train, tuning
 from jaxshift.augment import AugmentConfig
-from jaxshift.cpu_devices import process_threads
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 
 @dataclass(frozen=True)
@@ -315,7 +313,8 @@ def measure_ensemble(repeats: int, seed: int = 0) -> list[Measurement]:
     class_names = [f"class{index}" for index in range(ENSEMBLE_CASES[0].num_classes - 1)] + ["REST"]
     before = _host()
     start = time.perf_counter()
-    decider = realtime.EnsembleDecider(networks, frames=ENSEMBLE_CASES[0].frames, class_names=class_names)
+    decider = realtime.EnsembleDecider(networks, frames=ENSEMBLE_CASES[0].frames, class_names=class_names,
+                                       idle_helper_threads=True)  # as a live process is advised to run it
     build_s = time.perf_counter() - start
     windows = {name: np.asarray(_inputs(case, 1, seed + index)[0][0])
                for index, (name, case) in enumerate(zip(realtime.MEMBERS, ENSEMBLE_CASES))}
@@ -333,7 +332,7 @@ def measure_ensemble(repeats: int, seed: int = 0) -> list[Measurement]:
 
 def can_pin_threads() -> bool:
     """Whether this process can list its threads and set their CPU affinity (Linux)."""
-    return hasattr(os, "sched_setaffinity") and bool(process_threads())
+    return hasattr(os, "sched_setaffinity") and bool(tuning.process_threads())
 
 
 @contextmanager
@@ -344,7 +343,7 @@ def threads_pinned(cpus: set[int]) -> Iterator[None]:
     original = os.sched_getaffinity(0)
     previous: dict[int, set[int]] = {}
     try:
-        for thread in process_threads():
+        for thread in tuning.process_threads():
             try:
                 previous[thread] = os.sched_getaffinity(thread)
                 os.sched_setaffinity(thread, cpus)
@@ -352,7 +351,7 @@ def threads_pinned(cpus: set[int]) -> Iterator[None]:
                 continue
         yield
     finally:
-        for thread in process_threads():
+        for thread in tuning.process_threads():
             try:
                 os.sched_setaffinity(thread, previous.get(thread, original))
             except ProcessLookupError:
@@ -666,7 +665,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # child inherits the parent's environment, huge-page advice included (no measurable effect
         # on the decision: docs/performance.md, item 16).
         return main_ensemble_child(args, repeats)
-    host_memory = configure_host_memory()  # before JAX starts (jaxshift.host_memory)
+    # The measured configuration (docs/performance.md); __main__ asked for huge pages, and the report
+    # records what took effect.
+    tuned = tuning.configure(keep_freed_memory=True)  # before JAX's backend starts
     peaks = [matmul_peak_gflops()]
     print(f"matmul peak {peaks[0]:.1f} GFLOP/s (2048^3 float32), load {_load()}", flush=True)
     measurements: list[Measurement] = []
@@ -686,12 +687,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _print(measurements[-1], peaks[0])
     peaks.append(matmul_peak_gflops())
     print(f"matmul peak {peaks[1]:.1f} GFLOP/s at the end, load {_load()}", flush=True)
-    env = {**environment(), "host_memory": host_memory}
+    env = {**environment(), "host_memory": tuned.host_memory, "tuning": tuned.as_dict()}
     json_path, md_path = write_report(measurements, peaks, env, args.out)
     print(f"wrote {json_path} and {md_path}")
     return 0
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    sys.exit(main())
+    from experiments import cli
+
+    sys.exit(cli.run(main, huge_pages=True))

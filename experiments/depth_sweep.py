@@ -21,7 +21,6 @@ from typing import Any, Sequence
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError, parse_override
 from jaxshift.dataset import DatasetError
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 from jaxshift.train import NETWORK_BLOCKS, TrainingError, fit, load_train_config
 
 
@@ -83,7 +82,6 @@ def _best_val(metrics_path: Path) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    configure_host_memory()
     cli = argparse.ArgumentParser(description="Fine-tune with 2..10 learnable blocks and tabulate val accuracy.")
     cli.add_argument("config", help="a fine-tuning TrainConfig YAML (with a transfer section)")
     cli.add_argument("--depths", default="2,3,4,5,6,7,8,9,10", help="learnable block counts (default 2..10)")
@@ -111,5 +109,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    sys.exit(main())
+    from experiments import cli
+
+    sys.exit(cli.run(main))

@@ -40,7 +40,6 @@ from jaxshift.evaluate import (
     write_per_class_csv,
     write_scores_csv,
 )
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 TOPK: tuple[int, ...] = (1, 5)
 
@@ -107,7 +106,6 @@ def summary_lines(metrics: Metrics, files: EvaluationFiles, *, title: str, strea
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    configure_host_memory()
     parser = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", type=Path, help="a checkpoint written by training (best.ckpt, last.ckpt)")
     parser.add_argument("dataset", type=Path, help="a dataset built by data_tools.build (.h5)")
@@ -138,5 +136,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    sys.exit(main())
+    from experiments import cli
+
+    sys.exit(cli.run(main))

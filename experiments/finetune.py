@@ -15,7 +15,6 @@ import sys
 from typing import Sequence
 
 from experiments.pretrain import run
-from jaxshift.host_memory import restart_with_huge_pages
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -23,5 +22,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    sys.exit(main())
+    from experiments import cli
+
+    sys.exit(cli.run(main))

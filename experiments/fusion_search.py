@@ -37,7 +37,6 @@ from jaxshift import fusion, plots
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import open_dataset
 from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 # Table 6.8's rule (Algorithm 1 on body, left hand, right hand): one config with live recognition.
 from jaxshift.stream import HandRule as BodyLeftRightConfig
 
@@ -640,7 +639,6 @@ def run(config: FusionSearchConfig, *, base: Path = Path(".")) -> dict[str, Any]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    configure_host_memory()
     parser = argparse.ArgumentParser(prog="python -m experiments.fusion_search", description=__doc__.splitlines()[0])
     parser.add_argument("config", type=Path, help="fusion config YAML (see experiments/configs/fusion_*.yaml)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -660,5 +658,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    raise SystemExit(main())
+    from experiments import cli
+
+    raise SystemExit(cli.run(main))

@@ -22,7 +22,6 @@ from jaxshift import plots
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError
 from jaxshift.dataset import DatasetError
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 from jaxshift.train import TrainConfig, TrainingDiverged, TrainingError, cli_config, fit
 
 
@@ -44,7 +43,6 @@ def _learning_curves(run_dir: Path) -> Path | None:
 
 
 def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool) -> int:
-    configure_host_memory()
     args = parser(description).parse_args(argv)
     run_dir = args.run_dir or Path("runs") / Path(args.config).stem
     try:
@@ -77,5 +75,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    sys.exit(main())
+    from experiments import cli
+
+    sys.exit(cli.run(main))

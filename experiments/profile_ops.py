@@ -58,8 +58,7 @@ from experiments.benchmark import (
     matmul_peak_gflops,
     train_call,
 )
-from jaxshift import nn, shift, train
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
+from jaxshift import nn, shift, train, tuning
 
 KINDS: tuple[str, ...] = ("matmul", "matmul (batched)", "reduction", "gather", "pad", "elementwise", "other")
 
@@ -358,7 +357,7 @@ def run(case: Case, mode: str, batch_size: int, calls: int, top: int) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    host_memory = configure_host_memory()  # as the benchmark and the trainers run
+    tuned = tuning.configure(keep_freed_memory=True)  # the benchmark's configuration, so that the two agree
     parser = argparse.ArgumentParser(prog="python -m experiments.profile_ops", description=__doc__.splitlines()[0])
     parser.add_argument("--case", default="ntu", help=f"one of {', '.join(c.name for c in DEFAULT_CASES)} (default ntu)")
     parser.add_argument("--mode", choices=["train", "eval"], default="train")
@@ -378,7 +377,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         parser.error(str(error))
     report = run(case, args.mode, args.batch_size, args.calls, args.top)
-    report["environment"]["host_memory"] = host_memory
+    report["environment"]["host_memory"] = tuned.host_memory
+    report["environment"]["tuning"] = tuned.as_dict()
     for kind, entry in report["kinds"].items():
         if entry["ops"]:
             print(f"{kind:>17}: {entry['ms_per_call']:9.2f} ms per call over {entry['ops']:4d} ops "
@@ -398,5 +398,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    sys.exit(main())
+    from experiments import cli
+
+    sys.exit(cli.run(main, huge_pages=True))

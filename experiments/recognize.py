@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence, TextIO
 
+from jaxshift import tuning
 from jaxshift.config import ConfigError, parse_overrides
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 HOST = "127.0.0.1"
 # Longest accepted message line; a 39-joint frame is about 2-3 KiB.
@@ -303,8 +303,8 @@ def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdo
                         help="--video/--webcam: also write the images with skeleton and decision (.mp4 or .avi)")
     parser.add_argument("--cpu-devices", type=int, metavar="N",
                         help="CPU-only tuning: one JAX CPU device per core, N of them (at most 3 are used by "
-                             "body_left_right), and XLA's helper threads on idle cores only (README, "
-                             "jaxshift.realtime); default: JAX's own devices, threads untouched")
+                             "body_left_right), and XLA's helper threads on idle cores only "
+                             "(docs/tuning.md); default: JAX's own devices, threads untouched")
     args = parser.parse_args(argv)
     stdin = stdin if stdin is not None else sys.stdin
     stdout = stdout if stdout is not None else sys.stdout
@@ -314,13 +314,10 @@ def main(argv: Sequence[str] | None = None, *, stdin: TextIO | None = None, stdo
         parser.error("--idle-seconds needs --openpose-dir")
 
     if args.cpu_devices is not None:
-        from jaxshift.cpu_devices import request_cpu_devices
-
         if args.cpu_devices < 1:
             parser.error("--cpu-devices must be >= 1")
-        if not request_cpu_devices(args.cpu_devices):
-            print("note: --cpu-devices had no effect (JAX was started already, or XLA_FLAGS sets a count)",
-                  file=sys.stderr)
+        for line in tuning.configure(cpu_devices=args.cpu_devices).skipped:
+            print(f"note: --cpu-devices had no effect ({line})", file=sys.stderr)
     from jaxshift.stream import Recogniser, load_config
 
     try:
@@ -378,6 +375,6 @@ async def _serve_tcp_until_signal(recogniser: Any, port: int, tally: Tally) -> N
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    configure_host_memory()  # here, not in main(): it changes the process, and main() is also called in-process
-    raise SystemExit(main())
+    from experiments import cli
+
+    raise SystemExit(cli.run(main))

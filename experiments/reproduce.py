@@ -38,7 +38,6 @@ import yaml
 from experiments import fusion_search, thesis
 from jaxshift.config import ConfigError, build, load_yaml, merge, to_dict
 from jaxshift.evaluate import score_checkpoint
-from jaxshift.host_memory import configure_host_memory, restart_with_huge_pages
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 # The folder that holds the experiments and data_tools packages (the checkout, or site-packages).
@@ -419,7 +418,6 @@ def report_markdown(report: dict[str, Any]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    configure_host_memory()
     parser = argparse.ArgumentParser(prog="python -m experiments.reproduce", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="quick", help="smoke, quick, full, or a preset YAML path (default: quick)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: results/reproduce_<preset>)")
@@ -438,5 +436,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    restart_with_huge_pages()
-    raise SystemExit(main())
+    from experiments import cli
+
+    raise SystemExit(cli.run(main))

@@ -18,13 +18,12 @@ decider, once at construction:
   idle for the length of a hand network, so one hand network is split (:func:`plan_split`, by
   multiply-adds): stream A runs the body and then the split hand's last blocks, stream B that hand's
   first blocks and then the other hand, each program ordered after the one before it on its device;
-* sets XLA's helper threads to run only on idle cores (``idle_helper_threads``;
-  :func:`jaxshift.cpu_devices.idle_xla_helper_threads`): its matmul library hands even batch-1
-  products to them, and with two programs side by side they took the other program's core, which
-  slowed each by 30-50 % (docs/performance.md, item 14).
+* if asked (``idle_helper_threads=True``; process-wide, :func:`jaxshift.tuning.configure`), sets
+  XLA's helper threads to run only on idle cores: its matmul library hands even batch-1 products to
+  them, and with two programs side by side they take the other program's core (docs/tuning.md).
 
 JAX exposes one CPU device unless asked for more before it is imported: ask for one per core, at
-most three, with ``jaxshift.cpu_devices.request_cpu_devices(min(3, os.cpu_count()))`` or
+most three, with ``jaxshift.tuning.configure(cpu_devices=min(3, os.cpu_count()))`` or
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N``.
 
 A call runs all three networks (so its latency does not depend on which hands are valid), then
@@ -44,8 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import checkpoint, model
-from jaxshift.cpu_devices import idle_xla_helper_threads
+from jaxshift import checkpoint, model, tuning
 from jaxshift.fusion import (
     CASES,
     COMBINATIONS,
@@ -226,7 +224,7 @@ class EnsembleDecider:
     fusion weights (default: the thesis's). devices: where to run (default: every CPU device JAX
     exposes; two give the split plan of the module docstring, recorded in ``split``).
     idle_helper_threads: put XLA's helper threads under ``SCHED_IDLE`` for the rest of the process
-    (Linux; ``idled_helper_threads`` says how many). Compiles every program at construction
+    (process-wide, so off by default; Linux CPU backend only; ``idled_helper_threads`` says how many). Compiles every program at construction
     (``compile_seconds``), so the first decision is as fast as the others.
     """
 
@@ -239,7 +237,7 @@ class EnsembleDecider:
         rest_class: str = "REST",
         weights: HandRuleWeights = HandRuleWeights(),
         devices: Sequence[Any] | None = None,
-        idle_helper_threads: bool = True,
+        idle_helper_threads: bool = False,
     ) -> None:
         if sorted(networks) != sorted(MEMBERS):
             raise ValueError(f"EnsembleDecider needs networks {list(MEMBERS)}, got {sorted(networks)}")
@@ -271,7 +269,7 @@ class EnsembleDecider:
         costs = member_costs(networks, frames)
         if len(devices) == 2:
             # Three networks, two cores: whole networks would leave one core idle for the length of a
-            # hand network; splitting one between the streams balances them (docs/performance.md, item 14).
+            # hand network; splitting one between the streams balances them (docs/performance.md).
             self.split: SplitPlan | None = plan_split(costs)
             self._stages = _split_stages(networks, self.split, frames, devices)
         else:
@@ -289,7 +287,8 @@ class EnsembleDecider:
         jax.block_until_ready(self._run(self._blanks))
         self.compile_seconds = time.perf_counter() - start
         # Last: XLA's thread pool must exist (it does once a program has run).
-        self.idled_helper_threads = idle_xla_helper_threads() if idle_helper_threads else 0
+        self.idled_helper_threads = (tuning.configure(idle_helper_threads=True).idled_helper_threads
+                                     if idle_helper_threads else 0)
 
     @property
     def stages(self) -> tuple[tuple[str, Any], ...]:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshift import cpu_devices, fusion, model, realtime
+from jaxshift import fusion, model, realtime, tuning
 from test_fusion import CLASSES, REST, _hand_rule_world
 
 FRAMES = 8
@@ -53,7 +53,7 @@ def _networks() -> dict[str, realtime.Network]:
 @lru_cache(maxsize=None)
 def _decider() -> realtime.EnsembleDecider:
     # The helper threads keep their priority here: the test process goes on to other work.
-    return realtime.EnsembleDecider(_networks(), frames=FRAMES, class_names=CLASSES, idle_helper_threads=False)
+    return realtime.EnsembleDecider(_networks(), frames=FRAMES, class_names=CLASSES)  # the default: no tuning
 
 
 def _windows(seed: int) -> dict[str, np.ndarray]:
@@ -74,13 +74,23 @@ def test_decider_scores_equal_the_eval_forward() -> None:
     assert_scores_equal_the_eval_forward(_decider(), _windows(0))
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler") or not os.path.isdir("/proc/self/task"),
+                    reason="thread scheduling policies: Linux only")
+def test_decider_by_default_leaves_the_helper_threads_alone() -> None:
+    decider = _decider()
+    helpers = [tid for tid, name in tuning.process_threads().items() if "XLAEigen" in name]
+    assert decider.idled_helper_threads == 0 and helpers
+    assert all(os.sched_getscheduler(tid) != os.SCHED_IDLE for tid in helpers)
+
+
 @pytest.mark.parametrize("devices", [2, 3])
 def test_decider_with_one_device_per_core(devices: int) -> None:
-    # As the README sets it up: CPU devices requested before JAX starts, the helper threads idled.
+    # As docs/tuning.md sets it up: CPU devices requested before JAX starts, the helper threads idled.
     code = (
-        f"from jaxshift.cpu_devices import request_cpu_devices; assert request_cpu_devices({devices})\n"
+        f"from jaxshift import tuning; assert tuning.configure(cpu_devices={devices}).applied\n"
         "import os, test_realtime as t\n"
-        "decider = t.realtime.EnsembleDecider(t._networks(), frames=t.FRAMES, class_names=t.CLASSES)\n"
+        "decider = t.realtime.EnsembleDecider(t._networks(), frames=t.FRAMES, class_names=t.CLASSES,\n"
+        "                                     idle_helper_threads=True)\n"
         "print([(label, str(device)) for label, device in decider.stages])\n"
         "t.assert_scores_equal_the_eval_forward(decider, t._windows(3))\n"
         "helpers = [int(tid) for tid in os.listdir('/proc/self/task')\n"
@@ -198,19 +208,21 @@ def test_decider_input_errors_name_the_member_and_shape() -> None:
         realtime.decide({"body": np.zeros(3)}, class_names=CLASSES, rest=REST)
 
 
-def test_request_cpu_devices_respects_existing_flags(monkeypatch) -> None:
+def test_cpu_devices_request_respects_existing_flags(monkeypatch) -> None:
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
-    assert not cpu_devices.request_cpu_devices(2)
+    report = tuning.configure(cpu_devices=2)
+    assert report.skipped == ("cpu devices: XLA_FLAGS asks for 3 already (kept)",) and report.cpu_devices == 3
     assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
-    assert not cpu_devices.request_cpu_devices(2)  # jax is imported in this process: too late
+    report = tuning.configure(cpu_devices=2)  # jax is imported in this process: too late
+    assert not report.applied and "JAX is imported already" in report.skipped[0] and report.cpu_devices is None
     assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false"
-    with pytest.raises(ValueError, match="count must be >= 1"):
-        cpu_devices.request_cpu_devices(0)
+    with pytest.raises(ValueError, match="cpu_devices must be >= 1"):
+        tuning.configure(cpu_devices=0)
 
 
-def test_request_cpu_devices_before_jax_gives_that_many_devices() -> None:
-    code = ("from jaxshift.cpu_devices import request_cpu_devices; assert request_cpu_devices(2); "
+def test_cpu_devices_requested_before_jax_gives_that_many_devices() -> None:
+    code = ("from jaxshift import tuning; assert tuning.configure(cpu_devices=2).applied == ('2 cpu devices',); "
             "import jax; print(len(jax.devices('cpu')))")
     env = {key: value for key, value in os.environ.items() if key != "XLA_FLAGS"}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
