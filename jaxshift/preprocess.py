@@ -242,7 +242,8 @@ def _resample_arrays(
     if count == 0:
         raise PreprocessError(f"{where}: cannot resample an empty sequence")
     times = frame_time.astype(np.float64)
-    if over == "time":
+    # Strictly increasing between finite ends means finite throughout; only a failure looks closer.
+    if over == "time" and not (np.isfinite(times[0]) and np.isfinite(times[-1]) and np.all(times[1:] > times[:-1])):
         bad_frames = ~np.isfinite(times)
         bad_frames[1:] |= ~(times[1:] - times[:-1] > 0)
         if bad_frames.any():
@@ -252,6 +253,7 @@ def _resample_arrays(
                 f"{where}: frame {bad}: frame_time must be finite and strictly "
                 f"increasing to resample over time, got {previous}{times[bad]}"
             )
+    if over == "time":
         positions = times
     elif over == "index":
         positions = np.arange(count, dtype=np.float64)
@@ -267,19 +269,16 @@ def _resample_arrays(
     right = left + 1
     weight = (targets - positions[left]) / (positions[right] - positions[left])
     weight = np.minimum(np.maximum(weight, 0.0), 1.0)
+    # At w = 0 (w = 1) the output is the frame before (after) alone, observed as it is: both
+    # neighbours become that frame, and (1 - w) a + w a is then a exactly (signed zeros included).
+    right = np.where(weight == 0, left, right)
+    left = np.where(weight == 1, right, left)
     # Rows of (frame, everything else) keep the inner loops long on these small arrays.
     wide = joints.reshape(count, -1).astype(np.float64)
-    before, after = wide[left], wide[right]
     w = weight[:, None]
-    # (1 - w) a + w b is exact at w = 0 and w = 1; where one side is NaN and has no weight, use the other.
-    values = (1 - w) * before + w * after
+    values = (1 - w) * wide[left] + w * wide[right]
     flat_mask = mask.reshape(count, -1)
-    mask_before, mask_after = flat_mask[left], flat_mask[right]
-    observed = mask_before & mask_after
-    for rows, values_there, mask_there in ((weight == 1, after, mask_after), (weight == 0, before, mask_before)):
-        if rows.any():
-            values[rows] = values_there[rows]
-            observed[rows] = mask_there[rows]
+    observed = flat_mask[left] & flat_mask[right]
     values = values.reshape((num_frames,) + joints.shape[1:])
     observed = observed.reshape((num_frames,) + mask.shape[1:])
     np.copyto(values, np.nan, where=~observed[..., None])
@@ -316,13 +315,18 @@ def _norm(vectors: np.ndarray) -> np.ndarray:
     return np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
 
 
+def _usable_lengths(lengths: np.ndarray) -> bool:
+    """(T,) -> every length finite and at least ``_DEGENERATE`` (a NaN fails both comparisons)."""
+    return lengths.size == 0 or bool(np.min(lengths) >= _DEGENERATE and np.max(lengths) < np.inf)
+
+
 def _spine(person: np.ndarray, neck: int, pelvis: int, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
     """person: (T, V, D) float64 -> unit pelvis -> neck vectors (T, D) and their lengths (T,); a frame
     where the two coincide or one is missing is an error that names the ``axis`` it leaves undefined."""
     spine = person[:, neck] - person[:, pelvis]
     length = _norm(spine)
-    bad = ~np.isfinite(length) | (length < _DEGENERATE)
-    if bad.any():
+    if not _usable_lengths(length):
+        bad = ~np.isfinite(length) | (length < _DEGENERATE)
         frame = int(np.flatnonzero(bad)[0])
         raise PreprocessError(f"{where}: frame {frame}: pelvis and neck coincide or are missing, so the {axis} is undefined")
     return spine / length[:, None], length
@@ -334,8 +338,8 @@ def _axes(person: np.ndarray, body: BodyFrameJoints, where: str) -> np.ndarray:
     across = person[:, body.right_shoulder] - person[:, body.left_shoulder]
     x = across - np.add.reduce(across * z, axis=-1, keepdims=True) * z
     x_length = _norm(x)
-    bad = ~np.isfinite(x_length) | (x_length < _DEGENERATE)
-    if bad.any():
+    if not _usable_lengths(x_length):
+        bad = ~np.isfinite(x_length) | (x_length < _DEGENERATE)
         frame = int(np.flatnonzero(bad)[0])
         raise PreprocessError(
             f"{where}: frame {frame}: the shoulder line is missing or parallel to the spine, "
@@ -365,24 +369,28 @@ def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") ->
     return _axes(joints[:, 0].astype(np.float64), layout.body_frame, where)
 
 
-def _rotate(rotation: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """rotation: (T or 1, D, D), points: (T, M, V, D) float64 -> (T, M, V, D), each point times its
-    frame's matrix. Equals ``np.einsum("tij,tmvj->tmvi", ...)`` bit for bit: the terms are summed in
-    the order einsum's kernel sums them (first, last, then the middle one for D = 3), onto a zero
-    (so a sum of zeros is +0, never -0)."""
-    rows = rotation[:, None]  # (T, 1, D, D)
-    size = points.shape[-1]
+def _rotate(
+    rotation: np.ndarray, points: np.ndarray, centre: np.ndarray, scale: np.ndarray | None = None
+) -> np.ndarray:
+    """rotation: (T or 1, D, D), points: (T, M, V, D) float64, centre: (T or 1, D), scale: (T or 1,)
+    -> float32 (T, M, V, D): ``rotation @ (point - centre)`` of every point with its frame's values,
+    divided by ``scale``. Equals ``np.einsum("tij,tmvj->tmvi", rotation, points - centre)`` (then
+    ``/ scale``) bit for bit: the terms are summed in the order einsum's kernel sums them (first, last,
+    then the middle one for D = 3), onto a zero (so a sum of zeros is +0, never -0)."""
+    frames, size = points.shape[0], points.shape[-1]
+    # Coordinate-major (D, T, M * V) keeps every inner loop as long as a frame's points.
+    coordinates = points.reshape(frames, -1, size).transpose(2, 0, 1) - centre.T[:, :, None]
+    matrix = rotation.transpose(1, 2, 0)[..., None]  # (D rows, D columns, T or 1, 1)
     order = (0, 2, 1) if size == 3 else tuple(range(size))
-    flat = points.reshape(points.shape[0], -1, size)
-    components = [flat[..., j] for j in range(size)]
-    local = np.empty(flat.shape)
-    for i in range(size):
-        total = rows[..., i, order[0]] * components[order[0]]
-        for j in order[1:]:
-            total = total + rows[..., i, j] * components[j]
-        local[..., i] = total
+    local = matrix[:, order[0]] * coordinates[order[0]]
+    for j in order[1:]:
+        local = local + matrix[:, j] * coordinates[j]
     local += 0.0
-    return local.reshape(points.shape)
+    if scale is not None:
+        local /= scale[None, :, None]
+    result = np.empty(points.shape, dtype=np.float32)
+    result.reshape(frames, -1, size)[...] = local.transpose(1, 2, 0)
+    return result
 
 
 def _origin_centre(frames: np.ndarray, origin: int, origin_name: str, where: str) -> np.ndarray:
@@ -409,7 +417,7 @@ def _body_frame_arrays(
         raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
     rotation = _axes(frames[:, 0], body, where)
     centre = _origin_centre(frames, origin, origin_name, where)
-    return _rotate(rotation, wide - centre[:, None, None, :]).astype(np.float32)
+    return _rotate(rotation, wide, centre)
 
 
 def to_body_frame(
@@ -475,7 +483,7 @@ def _image_body_frame_arrays(
     frames = joints if reference == "per_frame" else joints[:1]
     rotation, length = _image_axes(frames[:, 0], neck, pelvis, where)
     centre = _origin_centre(frames[..., :2], origin, origin_name, where)
-    local = _rotate(rotation, joints[..., :2].astype(np.float64) - centre[:, None, None, :]) / length[:, None, None, None]
+    local = _rotate(rotation, joints[..., :2].astype(np.float64), centre, length)
     result = np.empty(joints.shape, dtype=np.float32)
     result[..., :2] = local
     result[..., 2:] = joints[..., 2:]
@@ -783,8 +791,9 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         raise PreprocessError(
             f"{where}: has {sequence.joints.shape[2]} joints, layout '{layout.name}' has {layout.num_joints}"
         )
-    inconsistent = sequence.mask & ~np.isfinite(sequence.joints).all(axis=-1)
-    if inconsistent.any():
+    finite = np.logical_and.reduce(np.isfinite(sequence.joints), axis=-1)
+    if np.any(sequence.mask > finite):  # observed but not finite
+        inconsistent = sequence.mask & ~finite
         frame, person, joint = (int(i) for i in np.argwhere(inconsistent)[0])
         raise PreprocessError(
             f"{where}: frame {frame}: person {person} joint '{layout.joint_names[joint]}' is marked observed "
@@ -840,12 +849,13 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
     if filled is not None:
         carried = _carry_filled(filled[kept][:, :, columns[:size]], frame_time_of=sequence.frame_time[kept],
                                 config=config, where=where) & mask
-    present = present_persons(mask)
     if config.partial:
-        if not np.isfinite(joints[mask]).all():
+        if np.any(mask > np.logical_and.reduce(np.isfinite(joints), axis=-1)):
             raise PreprocessError(f"{where}: group '{group}' has an observed joint without coordinates after preprocessing")
-    elif not mask[:, present].all() or not np.isfinite(joints[:, present]).all():
-        raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
+    elif not (np.all(mask) and np.all(np.isfinite(joints))):  # everything observed, or look per person
+        present = present_persons(mask)
+        if not mask[:, present].all() or not np.isfinite(joints[:, present]).all():
+            raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
     return dataclasses.replace(sequence, joints=joints, mask=mask, frame_time=frame_time, filled=carried)
 
 
