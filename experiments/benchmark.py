@@ -24,7 +24,7 @@ Otherwise measured in one process, back to back (docs/performance.md):
   on the host). It runs in a child process that asks XLA for ``--ensemble-devices`` CPU devices
   (default: one per core, at most one per network, as :mod:`jaxshift.realtime` advises), since the device count must be
   set before JAX starts and the single-network cases are measured with XLA's default single device
-  (two host devices slowed the V=12 train step by ~10 % here). ``ensemble-plain``, measured in the
+  (extra host devices slow a single network's step: docs/performance.md). ``ensemble-plain``, measured in the
   same child, is the baseline: the three forwards, softmax and a weighted sum in one jitted call
   with the parameters as arguments, on one device. ``ensemble-serial`` runs the decider's own
   programs one after another, and ``ensemble-one-core`` (Linux) the same with every thread pinned to
@@ -660,14 +660,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         eval_batches, train_batches = [1, 16, 64], [16, 64]
 
     if args.ensemble_child is not None:
-        # The decider's batch-1 programs have no large buffers to keep, and a live-decision process
-        # would not pay keep_freed_memory's slower compiles: measured as such a process runs. The
-        # child inherits the parent's environment, huge-page advice included (no measurable effect
-        # on the decision: docs/performance.md, item 16).
+        # Measured as a live-decision process runs: its batch-1 programs have no large buffers to
+        # keep, so no kept freed memory (and its slower compiles); huge-page advice is inherited.
         return main_ensemble_child(args, repeats)
-    # The measured configuration (docs/performance.md); __main__ asked for huge pages, and the report
-    # records what took effect.
-    tuned = tuning.configure(keep_freed_memory=True)  # before JAX's backend starts
+    # The configuration docs/performance.md measured (__main__ asks for huge pages; the JAXSHIFT_*
+    # variables can turn either off); the report records what took effect.
+    from experiments import cli
+
+    tuned = tuning.configure(**cli.requested_tuning(os.environ, keep_freed_memory=True))  # before JAX starts
     peaks = [matmul_peak_gflops()]
     print(f"matmul peak {peaks[0]:.1f} GFLOP/s (2048^3 float32), load {_load()}", flush=True)
     measurements: list[Measurement] = []

@@ -20,8 +20,7 @@ matmuls took time, which bounds what reorganising the rest could achieve (docs/p
 
 Op times are the profiler's per-op spans on the thread that ran each op (an op split across threads
 counts once, at its wall duration). XLA runs independent ops side by side on both cores, so the sum
-can exceed the call's wall time (825 against 673 ms for the NTU train step here); shares are of the
-sum. Writes ``profile.json`` and ``profile.md`` to ``--out``.
+can exceed the call's wall time; shares are of the sum. Writes ``profile.json`` and ``profile.md`` to ``--out``.
 
 ``--ablate`` also times the same call with parts of the network replaced by identities: batch norm,
 the temporal shift, the spatial shift, and all three (what is left is the 1x1 convolutions, ReLUs,
@@ -37,6 +36,7 @@ import argparse
 import contextlib
 import gzip
 import json
+import os
 import re
 import sys
 import tempfile
@@ -357,7 +357,10 @@ def run(case: Case, mode: str, batch_size: int, calls: int, top: int) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    tuned = tuning.configure(keep_freed_memory=True)  # the benchmark's configuration, so that the two agree
+    from experiments import cli
+
+    # The benchmark's configuration, so that the two agree.
+    tuned = tuning.configure(**cli.requested_tuning(os.environ, keep_freed_memory=True))
     parser = argparse.ArgumentParser(prog="python -m experiments.profile_ops", description=__doc__.splitlines()[0])
     parser.add_argument("--case", default="ntu", help=f"one of {', '.join(c.name for c in DEFAULT_CASES)} (default ntu)")
     parser.add_argument("--mode", choices=["train", "eval"], default="train")

@@ -258,7 +258,10 @@ def worker_main(side: str, threads: int) -> int:
 
     replies = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
-    host_memory = tuning.configure(keep_freed_memory=True).host_memory  # before JAX (or torch) allocates, as the benchmark runs
+    from experiments import cli
+
+    # Before JAX (or torch) allocates, as the benchmark runs.
+    host_memory = tuning.configure(**cli.requested_tuning(os.environ, keep_freed_memory=True)).host_memory
     backend = JaxSide(threads) if side == "jax" else TorchSide(threads)
     for line in sys.stdin:
         request = json.loads(line)
