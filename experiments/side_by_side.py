@@ -254,11 +254,14 @@ def worker_main(side: str, threads: int) -> int:
     """Serve requests from stdin, one JSON object per line, answering on the original stdout; anything
     the libraries print goes to stderr."""
     from experiments.benchmark import Case
-    from jaxshift.host_memory import configure_host_memory
+    from jaxshift import tuning
 
     replies = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
-    host_memory = configure_host_memory()  # before JAX (or torch) allocates, as the benchmark runs
+    from experiments import cli
+
+    # Before JAX (or torch) allocates, as the benchmark runs.
+    host_memory = tuning.configure(**cli.requested_tuning(os.environ, keep_freed_memory=True)).host_memory
     backend = JaxSide(threads) if side == "jax" else TorchSide(threads)
     for line in sys.stdin:
         request = json.loads(line)
@@ -516,7 +519,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from jaxshift.host_memory import restart_with_huge_pages
+    from experiments import cli
 
-    restart_with_huge_pages()
-    sys.exit(main())
+    sys.exit(cli.run(main, huge_pages=True))
