@@ -103,6 +103,28 @@ class PreprocessConfig:
             raise ValueError(f"min_complete_frames must be >= 1, got {self.min_complete_frames}")
 
 
+def _all(values: np.ndarray) -> bool:
+    """``np.all`` without its Python-level dispatch, which costs more than the reduction on small arrays."""
+    return bool(np.logical_and.reduce(values, axis=None))
+
+
+def _any(values: np.ndarray) -> bool:
+    """``np.any``, likewise."""
+    return bool(np.logical_or.reduce(values, axis=None))
+
+
+def _observed_finite(joints: np.ndarray, mask: np.ndarray) -> bool:
+    """joints: (T, M, V, C), mask: (T, M, V) -> every observed joint has finite coordinates."""
+    # A sum of the coordinates is finite only if each is (a reduction over the short last axis
+    # would cost more than the check); an overflowing sum of finite ones is looked at exactly.
+    total = joints[..., 0].astype(np.float64)
+    for channel in range(1, joints.shape[-1]):
+        total += joints[..., channel]
+    if _all(np.isfinite(total) >= mask):
+        return True
+    return not _any(mask & ~np.isfinite(joints).all(axis=-1))
+
+
 # ----------------------------------------------------------------------------------------- groups
 
 
@@ -243,7 +265,7 @@ def _resample_arrays(
         raise PreprocessError(f"{where}: cannot resample an empty sequence")
     times = frame_time.astype(np.float64)
     # Strictly increasing between finite ends means finite throughout; only a failure looks closer.
-    if over == "time" and not (np.isfinite(times[0]) and np.isfinite(times[-1]) and np.all(times[1:] > times[:-1])):
+    if over == "time" and not (np.isfinite(times[0]) and np.isfinite(times[-1]) and _all(times[1:] > times[:-1])):
         bad_frames = ~np.isfinite(times)
         bad_frames[1:] |= ~(times[1:] - times[:-1] > 0)
         if bad_frames.any():
@@ -265,7 +287,9 @@ def _resample_arrays(
     targets = _linspace(positions[0], positions[-1], num_frames)
     if num_frames > 1:
         targets[-1] = positions[-1]  # linspace can miss the end by one ulp
-    left = np.minimum(np.maximum(np.searchsorted(positions, targets, side="right") - 1, 0), count - 2)
+    # The frame at or before each target, but never the last: counting the inner positions up to it
+    # gives just that (np.searchsorted(positions, ...) - 1 clipped to 0..count - 2).
+    left = np.searchsorted(positions[1:-1], targets, side="right")
     right = left + 1
     weight = (targets - positions[left]) / (positions[right] - positions[left])
     weight = np.minimum(np.maximum(weight, 0.0), 1.0)
@@ -281,7 +305,8 @@ def _resample_arrays(
     observed = flat_mask[left] & flat_mask[right]
     values = values.reshape((num_frames,) + joints.shape[1:])
     observed = observed.reshape((num_frames,) + mask.shape[1:])
-    np.copyto(values, np.nan, where=~observed[..., None])
+    if not _all(observed):
+        np.copyto(values, np.nan, where=~observed[..., None])
     resampled_time = targets if over == "time" else np.interp(targets, positions, times)
     return values.astype(np.float32), observed, resampled_time
 
@@ -317,7 +342,7 @@ def _norm(vectors: np.ndarray) -> np.ndarray:
 
 def _usable_lengths(lengths: np.ndarray) -> bool:
     """(T,) -> every length finite and at least ``_DEGENERATE`` (a NaN fails both comparisons)."""
-    return lengths.size == 0 or bool(np.min(lengths) >= _DEGENERATE and np.max(lengths) < np.inf)
+    return lengths.size == 0 or bool(np.minimum.reduce(lengths) >= _DEGENERATE and np.maximum.reduce(lengths) < np.inf)
 
 
 def _spine(person: np.ndarray, neck: int, pelvis: int, where: str, axis: str) -> tuple[np.ndarray, np.ndarray]:
@@ -396,8 +421,8 @@ def _rotate(
 def _origin_centre(frames: np.ndarray, origin: int, origin_name: str, where: str) -> np.ndarray:
     """frames: (T, M, V, C) -> person 0's ``origin`` joint (T, min(C, 3)) float64, which must be observed."""
     centre = frames[:, 0, origin, :3].astype(np.float64)
-    finite = np.isfinite(centre).all(axis=-1)
-    if not finite.all():
+    finite = np.logical_and.reduce(np.isfinite(centre), axis=-1)
+    if not _all(finite):
         frame = int(np.flatnonzero(~finite)[0])
         raise PreprocessError(f"{where}: frame {frame}: origin joint '{origin_name}' is missing")
     return centre
@@ -768,7 +793,7 @@ def _usable(sequence: Sequence, layout: Layout, group: str, config: PreprocessCo
         if len(plan.partial_needed):
             usable &= np.logical_and.reduce(mask[:, 0, plan.partial_needed], axis=-1)
     elif mask.shape[1] == 1:
-        if np.any(mask):
+        if _any(mask):
             usable = np.logical_and.reduce(mask[:, 0, plan.complete], axis=-1)
         else:
             usable = np.zeros(mask.shape[0], dtype=bool)
@@ -791,16 +816,15 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         raise PreprocessError(
             f"{where}: has {sequence.joints.shape[2]} joints, layout '{layout.name}' has {layout.num_joints}"
         )
-    finite = np.logical_and.reduce(np.isfinite(sequence.joints), axis=-1)
-    if np.any(sequence.mask > finite):  # observed but not finite
-        inconsistent = sequence.mask & ~finite
+    if not _observed_finite(sequence.joints, sequence.mask):
+        inconsistent = sequence.mask & ~np.isfinite(sequence.joints).all(axis=-1)
         frame, person, joint = (int(i) for i in np.argwhere(inconsistent)[0])
         raise PreprocessError(
             f"{where}: frame {frame}: person {person} joint '{layout.joint_names[joint]}' is marked observed "
             "but its coordinates are not finite"
         )
     # Filled flags travel beside the steps (which change T), not inside the sequence.
-    filled = sequence.filled if sequence.filled is not None and sequence.filled.any() else None
+    filled = sequence.filled if sequence.filled is not None and _any(sequence.filled) else None
     if sequence.filled is not None:
         sequence = dataclasses.replace(sequence, filled=None)
     if config.gaps.enabled:
@@ -850,9 +874,9 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         carried = _carry_filled(filled[kept][:, :, columns[:size]], frame_time_of=sequence.frame_time[kept],
                                 config=config, where=where) & mask
     if config.partial:
-        if np.any(mask > np.logical_and.reduce(np.isfinite(joints), axis=-1)):
+        if not _observed_finite(joints, mask):
             raise PreprocessError(f"{where}: group '{group}' has an observed joint without coordinates after preprocessing")
-    elif not (np.all(mask) and np.all(np.isfinite(joints))):  # everything observed, or look per person
+    elif not (_all(mask) and _all(np.isfinite(joints))):  # everything observed, or look per person
         present = present_persons(mask)
         if not mask[:, present].all() or not np.isfinite(joints[:, present]).all():
             raise PreprocessError(f"{where}: group '{group}' is not complete after preprocessing")
