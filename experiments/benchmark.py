@@ -70,7 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import model, optim, realtime, train, tuning
+from jaxshift import cost, inference, model, optim, realtime, train, tuning
 from jaxshift.augment import AugmentConfig
 
 
@@ -98,8 +98,8 @@ TRAIN_FLOP_FACTOR = 3.0
 
 
 def forward_macs(case: Case) -> int:
-    """Multiply-adds per sample of ``case`` (:func:`jaxshift.model.forward_macs`, the issue's model cost)."""
-    return model.forward_macs(_config(case), case.frames)
+    """Multiply-adds per sample of ``case`` (:func:`jaxshift.cost.forward_macs`)."""
+    return cost.forward_macs(_config(case), case.frames)
 
 
 @dataclass
@@ -244,7 +244,7 @@ def eval_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], 
     :mod:`experiments.profile_ops` traces it and reads the compiled HLO."""
     config, params, state = benchmark_network(case, seed)
     x, _ = _inputs(case, batch_size, seed)
-    forward = jax.jit(lambda params, state, x: model.apply(config, params, state, x, train=False)[0])
+    forward = jax.jit(lambda params, state, x: inference.apply(config, params, state, x))
     return (lambda: forward(params, state, x)), (lambda: forward.lower(params, state, x))
 
 
@@ -409,7 +409,7 @@ def measure_ensemble_plain(repeats: int, seed: int = 0) -> Measurement:
 
     @jax.jit
     def decide(trees, windows, weights):
-        scores = [jax.nn.softmax(model.apply(config, params, state, x, train=False)[0], axis=-1)
+        scores = [jax.nn.softmax(inference.apply(config, params, state, x), axis=-1)
                   for config, (params, state), x in zip(configs, trees, windows)]
         fused = sum(weight * score for weight, score in zip(weights, scores))
         return jnp.argmax(fused, axis=-1), fused

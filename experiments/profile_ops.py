@@ -193,7 +193,7 @@ def _identity_spatial_shift(x, perm):
 
 
 # part -> the module attributes the model calls for it, and their stand-ins. These are the paths of
-# the benchmark's calls; a prepared inference network's plans (model.prepare) are not replaced.
+# the benchmark's calls; a prepared inference network's plans (inference.prepare) are not replaced.
 ABLATED_PARTS: dict[str, tuple[tuple[object, str, Callable], ...]] = {
     "batch norm": ((nn, "batch_norm", _identity_batch_norm),),
     "temporal shift": ((shift, "temporal_shift", _identity_temporal_shift),),

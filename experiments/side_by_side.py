@@ -185,10 +185,10 @@ class JaxSide:
 
     def prepare(self, case, mode: str, batch: int, seed: int, folder: Path) -> None:
         from experiments import benchmark
-        from jaxshift import model
+        from jaxshift import state_dict
 
         config, params, state = benchmark.benchmark_network(case, seed)
-        np.savez(folder / "state_dict.npz", **model.to_original_state_dict(config, params, state))
+        np.savez(folder / "state_dict.npz", **state_dict.to_original_state_dict(config, params, state))
         x, labels = benchmark._inputs(case, batch, seed)
         np.savez(folder / "inputs.npz", x=np.asarray(x), labels=np.asarray(labels))
         make = benchmark.train_call if mode == "train" else benchmark.eval_call

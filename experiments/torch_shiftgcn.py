@@ -1,12 +1,12 @@
 """Shift-GCN in PyTorch, written from the reference description, for benchmarks and tests only.
 
-    net = from_state_dict(model.to_original_state_dict(config, params, state), temporal_shift="2tap")
+    net = from_state_dict(state_dict.to_original_state_dict(config, params, state), temporal_shift="2tap")
     logits = net(to_original_input(x))                 # x: (N, M, T, V, C) -> input (N, C, T, V, M)
 
 The ``torch`` extra's side of ``python -m experiments.benchmark --against torch`` and an independent
 parity check of the shared fixtures (``tests/test_torch_shiftgcn.py``); nothing in ``jaxshift/``
 imports it. Module and parameter names are the original's, so a state_dict exported by
-:func:`jaxshift.model.to_original_state_dict` loads with ``load_state_dict(strict=True)``; any joint
+:func:`jaxshift.state_dict.to_original_state_dict` loads with ``load_state_dict(strict=True)``; any joint
 count, person count and input channel count, like :mod:`jaxshift.model` (the graph adjacency of the
 original is never used, so there is none here).
 
@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from jaxshift import model as jax_model
+from jaxshift import state_dict as jax_state_dict
 from jaxshift.shift import REFERENCE_STEP, REFERENCE_ZERO_STEP, original_shift_in, original_shift_out
 
 TemporalShift = Literal["4tap", "2tap"]
@@ -285,7 +286,7 @@ class ShiftGCN(nn.Module):
 def from_state_dict(sd: Mapping[str, np.ndarray], *, temporal_shift: TemporalShift = "4tap") -> ShiftGCN:
     """A :class:`ShiftGCN` holding an original-format state_dict (numpy arrays by original name),
     its shape read from the state_dict's shapes; loaded with ``strict=True``, dtypes kept."""
-    config = jax_model.config_from_state_dict(dict(sd))
+    config = jax_state_dict.config_from_state_dict(dict(sd))
     net = ShiftGCN(config.num_classes, config.num_joints, config.num_persons, config.in_channels, temporal_shift)
     dtypes = {np.asarray(value).dtype for value in sd.values() if np.asarray(value).dtype.kind == "f"}
     if dtypes == {np.dtype(np.float64)}:

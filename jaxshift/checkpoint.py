@@ -266,7 +266,7 @@ def read_original_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     ``.npz`` needs nothing extra. ``.pt`` is loaded by torch where it is installed (``weights_only=True``,
     on the CPU); without torch a zip-format ``.pt`` (torch >= 1.6) is read by
     :func:`jaxshift.torch_pickle.read_state_dict`, and a legacy one needs torch
-    (``pip install 'jaxshift[torch]'``). Feed the result to ``model.from_original_state_dict``.
+    (``pip install 'jaxshift[torch]'``). Feed the result to ``state_dict.from_original_state_dict``.
     """
     path = Path(path)
     if not path.is_file():

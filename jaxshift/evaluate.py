@@ -360,10 +360,10 @@ def per_class_markdown(metrics: Metrics) -> list[str]:
 def _softmax_step(model_config: Any) -> Callable:
     """Jitted ``(params, state, x: (B, M, T, V, C)) -> (B, K)`` softmax scores, one per model config
     (hashable), so every batch and every dataset of that shape reuses one compiled function."""
-    from jaxshift import model
+    from jaxshift import inference
 
     def step(params: Any, state: Any, x: jax.Array) -> jax.Array:
-        logits, _ = model.apply(model_config, params, state, x, train=False)
+        logits = inference.apply(model_config, params, state, x)
         return jax.nn.softmax(logits.astype(jnp.float32), axis=-1)
 
     return jax.jit(step)

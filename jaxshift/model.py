@@ -3,31 +3,40 @@
     params, state = init(key, config)
     logits, state = apply(config, params, state, x, train=True)      # x: (N, M, T, V, C)
 
+The network as the paper has it: data_bn (the stem), ten blocks of a shift gcn (spatial shift,
+masked linear map, spatial shift, BN, optional down path) and a shift tcn (BN, temporal shift, 1x1
+conv, temporal shift, BN) with residuals, then a mean over frames, joints and persons and the fc.
+
 ``params`` and ``state`` are nested dicts whose '.'-joined paths are the original state_dict names
 (``params["l1"]["gcn1"]["Linear_weight"]`` is ``l1.gcn1.Linear_weight``, with the original shape);
 ``state`` holds every batch norm's ``running_mean``, ``running_var`` and ``num_batches_tracked``.
-The spatial-shift index buffers (``shift_in``/``shift_out``) are derived from the config, not
-stored; :func:`to_original_state_dict` exports them.
+:func:`state_dict_entries` describes every entry once: init draws from it and
+:mod:`jaxshift.state_dict` imports and exports the original format with it.
 
 Internally everything runs in the ``(C, V, B, T)`` layout (``B = N*M``, ``b = n*M + m``): channels
 first, frames innermost, which keeps the spatial shift a row gather, makes every 1x1 convolution
-one matmul and lets batch norm fuse without transposes. See ``docs/model.md``.
+one matmul and lets batch norm fuse without transposes. Inference-only preparation (precomputed
+temporal-shift plans, materialised block outputs, head/tail splits) is :mod:`jaxshift.inference`.
+See ``docs/model.md``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Iterator, Literal
+from typing import Any, Callable, Iterator, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxshift import nn, shift
-from jaxshift.tree import flatten, unflatten
+from jaxshift.tree import unflatten
 
 Params = dict[str, Any]
 State = dict[str, Any]
+# (which shift of the tcn: "shift_in" | "shift_out", its positions {"xpos", "ypos"}, x: (C, V, B, T),
+#  stride) -> (C, V, B, T // stride)
+TemporalShift = Callable[[str, Params, jax.Array, int], jax.Array]
 
 
 @dataclass(frozen=True)
@@ -95,7 +104,8 @@ TEMPORAL_DOWNSAMPLING = 4
 
 
 # ---------------------------------------------------------------------------------------------
-# The state_dict, entry by entry: the single description used by init, import and export
+# The parameters, entry by entry in the original state_dict order: the single description used by
+# init here and by the import and export in jaxshift.state_dict
 # ---------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -112,31 +122,6 @@ class Entry:
     kind: Literal["param", "state", "buffer"]
     init: str
     scale: float = 0.0
-
-
-def block_macs(config: ModelConfig, frames: int) -> tuple[int, ...]:
-    """Multiply-adds per sample of each block (l1..l10) for ``frames`` input frames: its 1x1
-    convolutions and gcn linear maps (:func:`forward_macs` without the fc)."""
-    joints = config.num_joints * config.num_persons
-    macs = []
-    for spec in block_specs(config.in_channels):
-        C, D = spec.in_channels, spec.out_channels
-        frames_out = frames // spec.stride
-        total = C * D * joints * frames  # gcn Linear_weight
-        if spec.has_down:
-            total += C * D * joints * frames  # gcn down 1x1 conv
-        total += D * D * joints * frames  # tcn temporal_linear (before the strided shift)
-        if spec.residual == "conv":
-            total += C * D * joints * frames_out
-        macs.append(total)
-        frames = frames_out
-    return tuple(macs)
-
-
-def forward_macs(config: ModelConfig, frames: int) -> int:
-    """Multiply-adds per sample of the 1x1 convolutions, gcn linear maps and fc for ``frames`` input
-    frames (the model cost issue 7 quotes: 91 M at V=12, T=32). Shift and batch-norm work is not counted."""
-    return sum(block_macs(config, frames)) + FEATURE_CHANNELS * config.num_classes
 
 
 def _batch_norm_entries(prefix: str, features: int) -> Iterator[Entry]:
@@ -195,21 +180,6 @@ def state_dict_entries(config: ModelConfig) -> tuple[Entry, ...]:
     return tuple(entries)
 
 
-def shift_buffers(config: ModelConfig) -> dict[str, np.ndarray]:
-    """The original int64 ``shift_in``/``shift_out`` buffers of every gcn, keyed by state_dict name."""
-    V = config.num_joints
-    buffers = {}
-    for spec in block_specs(config.in_channels):
-        buffers[f"{spec.name}.gcn1.shift_in"] = shift.original_shift_in(V, spec.in_channels)
-        buffers[f"{spec.name}.gcn1.shift_out"] = shift.original_shift_out(V, spec.out_channels)
-    return buffers
-
-
-def parameter_count(config: ModelConfig) -> int:
-    """Trainable parameters (the shift index buffers excluded): 578112 + 3971*V + 6*M*V + 257*K for C = 3."""
-    return sum(int(np.prod(entry.shape)) for entry in state_dict_entries(config) if entry.kind == "param")
-
-
 # ---------------------------------------------------------------------------------------------
 # init
 # ---------------------------------------------------------------------------------------------
@@ -254,23 +224,32 @@ def init(key: jax.Array, config: ModelConfig) -> tuple[Params, State]:
 # forward
 # ---------------------------------------------------------------------------------------------
 
-def _spatial_permutations(config: ModelConfig, spec: BlockSpec) -> tuple[np.ndarray, np.ndarray]:
+def spatial_permutations(config: ModelConfig, spec: BlockSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The gcn's shift_in / shift_out as row permutations of the ``(C*V, ...)`` compute layout."""
     V = config.num_joints
     shift_in = shift.channel_major_permutation(shift.original_shift_in(V, spec.in_channels), V, spec.in_channels)
     shift_out = shift.channel_major_permutation(shift.original_shift_out(V, spec.out_channels), V, spec.out_channels)
     return shift_in, shift_out
 
 
-def _to_original_layout(x: jax.Array) -> jax.Array:
+def to_original_layout(x: jax.Array) -> jax.Array:
     """``(C, V, B, T)`` -> the original's ``(B, C, T, V)``, for returned activations."""
     return x.transpose(2, 0, 3, 1)
 
 
-def _gcn(
+def learned_temporal_shift(config: ModelConfig) -> TemporalShift:
+    """The temporal shift at the learned positions, with the config's position-gradient rule."""
+    def temporal_shift(name: str, positions: Params, x: jax.Array, stride: int) -> jax.Array:
+        return shift.temporal_shift(x, positions["xpos"], positions["ypos"], stride=stride,
+                                    gradient=config.shift_gradient)
+    return temporal_shift
+
+
+def gcn(
     config: ModelConfig, spec: BlockSpec, params: Params, state: State, x: jax.Array, train: bool
 ) -> tuple[jax.Array, State]:
     """Shift_gcn on ``x: (C_in, V, B, T)`` -> ``(D, V, B, T)``."""
-    perm_in, perm_out = _spatial_permutations(config, spec)
+    perm_in, perm_out = spatial_permutations(config, spec)
     new_state: State = {}
     h = shift.spatial_shift(x, perm_in)
     mask = jnp.tanh(params["Feature_Mask"][0]) + 1  # (V, C_in); applied after the shift, before the linear map
@@ -287,47 +266,42 @@ def _gcn(
     return jax.nn.relu(h + down), new_state
 
 
-def _temporal_shift(config: ModelConfig, positions: Params, x: jax.Array, stride: int, train: bool) -> jax.Array:
-    """One temporal shift; with a ``plan`` from :func:`prepare` its position-derived operands are reused."""
-    plan = positions.get("plan")
-    if plan is None:
-        return shift.temporal_shift(x, positions["xpos"], positions["ypos"], stride=stride, gradient=config.shift_gradient)
-    if train:
-        raise ValueError("parameters from model.prepare are for inference only (apply with train=False); "
-                         "train the checkpoint's own parameters")
-    return shift.apply_temporal_plan(x, plan)
-
-
-def _tcn(
-    config: ModelConfig, spec: BlockSpec, params: Params, state: State, x: jax.Array, train: bool
+def tcn(
+    spec: BlockSpec, params: Params, state: State, x: jax.Array, train: bool, temporal_shift: TemporalShift
 ) -> tuple[jax.Array, State]:
     """Shift_tcn on ``x: (D, V, B, T)`` -> ``(D, V, B, T // stride)``; no ReLU after bn2."""
     new_state: State = {}
     x, new_state["bn"] = nn.batch_norm(x, params["bn"], state["bn"], nn.channel_layout(), train=train)
-    x = _temporal_shift(config, params["shift_in"], x, 1, train)
+    x = temporal_shift("shift_in", params["shift_in"], x, 1)
     linear = params["temporal_linear"]
     x = jax.nn.relu(nn.channel_matmul(linear["weight"], x) + linear["bias"].reshape(-1, 1, 1, 1))
-    x = _temporal_shift(config, params["shift_out"], x, spec.stride, train)
+    x = temporal_shift("shift_out", params["shift_out"], x, spec.stride)
     x, new_state["bn2"] = nn.batch_norm(x, params["bn2"], state["bn2"], nn.channel_layout(), train=train)
     return x, new_state
 
 
-def _block(
+def block(
     config: ModelConfig,
     spec: BlockSpec,
     params: Params,
     state: State,
     x: jax.Array,
+    *,
     train: bool,
-    captured: dict[str, jax.Array] | None,
-    one: jax.Array | None = None,
+    temporal_shift: TemporalShift | None = None,
+    captured: dict[str, jax.Array] | None = None,
 ) -> tuple[jax.Array, State]:
-    """One block; with ``one`` (:func:`_materialisation_one`, eval only) its output is materialised."""
+    """One TCN_GCN_unit on ``x: (C_in, V, B, T)`` -> ``(D, V, B, T // stride)``: gcn, tcn, residual, ReLU.
+
+    temporal_shift: how the tcn shifts (default :func:`learned_temporal_shift`); captured: filled with
+    the gcn output in the original layout, for :func:`activations`.
+    """
+    temporal_shift = temporal_shift or learned_temporal_shift(config)
     new_state: State = {}
-    g, new_state["gcn1"] = _gcn(config, spec, params["gcn1"], state["gcn1"], x, train)
+    g, new_state["gcn1"] = gcn(config, spec, params["gcn1"], state["gcn1"], x, train)
     if captured is not None:
-        captured[f"{spec.name}.gcn1"] = _to_original_layout(g)
-    y, new_state["tcn1"] = _tcn(config, spec, params["tcn1"], state["tcn1"], g, train)
+        captured[f"{spec.name}.gcn1"] = to_original_layout(g)
+    y, new_state["tcn1"] = tcn(spec, params["tcn1"], state["tcn1"], g, train, temporal_shift)
     if spec.residual == "identity":
         y = y + x
     elif spec.residual == "conv":
@@ -338,16 +312,7 @@ def _block(
         r, bn_state = nn.batch_norm(r, params["residual"]["bn"], state["residual"]["bn"], nn.channel_layout(), train=train)
         new_state["residual"] = {"bn": bn_state}
         y = y + r
-    y = jax.nn.relu(y)
-    return (y if one is None else nn.materialise(y, one)), new_state
-
-
-def _materialisation_one(anchor: jax.Array, train: bool) -> jax.Array | None:
-    """In eval mode, the runtime 1 that materialises each block's output (:func:`jaxshift.nn.materialise`;
-    docs/performance.md, item 15: 8-39 % less time per eval batch at batch 16-64, 1-3 % at batch 1 in
-    the live decider), anchored on the input so that XLA cannot fold it even where the parameters are
-    constants; None in training, where it gained at most a few per cent."""
-    return None if train else nn.runtime_one(anchor)
+    return jax.nn.relu(y), new_state
 
 
 def check_input(config: ModelConfig, x: jax.Array) -> None:
@@ -368,7 +333,7 @@ def check_input(config: ModelConfig, x: jax.Array) -> None:
         )
 
 
-def _stem(config: ModelConfig, params: Params, state: State, x: jax.Array, train: bool) -> tuple[jax.Array, State]:
+def stem(config: ModelConfig, params: Params, state: State, x: jax.Array, train: bool) -> tuple[jax.Array, State]:
     """data_bn on ``x: (N, M, T, V, C)`` -> ``(C, V, N*M, T)``, the blocks' layout."""
     check_input(config, x)
     N, M, T, V, C = x.shape
@@ -378,11 +343,11 @@ def _stem(config: ModelConfig, params: Params, state: State, x: jax.Array, train
     return h.reshape(C, V, N * M, T), data_bn
 
 
-def _classify(config: ModelConfig, params: Params, h: jax.Array) -> tuple[jax.Array, jax.Array]:
+def classify(config: ModelConfig, params: Params, h: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(pooled ``(N, 256)``, logits ``(N, K)``) from the last block's ``h: (256, V, N*M, T')``."""
     # Mean over frames and joints per sequence, then over persons (absent persons count, as in the original).
-    # The frame mean as a matrix-vector product: XLA's CPU reduction of the contiguous frame axis took
-    # ~50 us of a batch-1 network, and the product form saved ~0.1 ms per network (docs/performance.md, item 12).
+    # The frame mean as a matrix-vector product, which XLA's CPU backend runs faster than a reduction
+    # over the contiguous frame axis (docs/performance.md).
     frames_out = h.shape[3]
     pooled = (h @ jnp.full((frames_out,), 1.0 / frames_out, h.dtype)).mean(axis=1)
     pooled = pooled.reshape(FEATURE_CHANNELS, -1, config.num_persons).mean(axis=2).T
@@ -398,48 +363,19 @@ def _network(
     captured: dict[str, jax.Array] | None = None,
 ) -> tuple[jax.Array, State]:
     new_state: State = {}
-    h, new_state["data_bn"] = _stem(config, params, state, x, train)
+    h, new_state["data_bn"] = stem(config, params, state, x, train)
     if captured is not None:
-        captured["l1_in"] = _to_original_layout(h)
-    one = _materialisation_one(x, train)
+        captured["l1_in"] = to_original_layout(h)
+    temporal_shift = learned_temporal_shift(config)
     for spec in block_specs(config.in_channels):
-        h, new_state[spec.name] = _block(config, spec, params[spec.name], state[spec.name], h, train, captured, one)
+        h, new_state[spec.name] = block(config, spec, params[spec.name], state[spec.name], h, train=train,
+                                        temporal_shift=temporal_shift, captured=captured)
         if captured is not None:
-            captured[spec.name] = _to_original_layout(h)
-    pooled, logits = _classify(config, params, h)
+            captured[spec.name] = to_original_layout(h)
+    pooled, logits = classify(config, params, h)
     if captured is not None:
         captured["pooled"] = pooled
     return logits, (new_state if train else state)
-
-
-def _check_split(blocks: int) -> None:
-    count = len(block_specs())
-    if isinstance(blocks, bool) or not isinstance(blocks, int) or not 0 <= blocks <= count:
-        raise ValueError(f"blocks must be an int from 0 to {count}, got {blocks!r}")
-
-
-def apply_head(config: ModelConfig, params: Params, state: State, x: jax.Array, *, blocks: int) -> jax.Array:
-    """Eval mode, ``x: (N, M, T, V, C)`` through data_bn and the first ``blocks`` blocks: the
-    activations ``(C', V, N*M, T')`` in the internal layout. With :func:`apply_tail` it splits one
-    forward in two programs (``jaxshift.realtime`` runs them on different devices):
-    ``apply_tail(..., apply_head(..., x, blocks=k), blocks=k)`` is ``apply(..., x, train=False)[0]``
-    up to float rounding."""
-    _check_split(blocks)
-    h, _ = _stem(config, params, state, x, False)
-    one = _materialisation_one(x, False)
-    for spec in block_specs(config.in_channels)[:blocks]:
-        h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None, one)
-    return h
-
-
-def apply_tail(config: ModelConfig, params: Params, state: State, h: jax.Array, *, blocks: int) -> jax.Array:
-    """Eval mode, the rest of :func:`apply_head`: blocks ``blocks + 1`` to 10, pooling and fc on
-    ``h: (C', V, N*M, T')`` -> logits ``(N, K)``."""
-    _check_split(blocks)
-    one = _materialisation_one(h, False)
-    for spec in block_specs(config.in_channels)[blocks:]:
-        h, _ = _block(config, spec, params[spec.name], state[spec.name], h, False, None, one)
-    return _classify(config, params, h)[1]
 
 
 def apply(
@@ -448,37 +384,10 @@ def apply(
     """Logits ``(N, K)`` for ``x: (N, M, T, V, C)``; in train mode BNs use batch statistics and the
     returned state has the moved running stats (eval mode returns ``state`` unchanged).
 
-    Pure and jittable with ``config`` and ``train`` static.
+    Pure and jittable with ``config`` and ``train`` static. For fast evaluation use
+    :func:`jaxshift.inference.apply`, which computes the same logits.
     """
     return _network(config, params, state, x, train)
-
-
-def prepare(config: ModelConfig, params: Params, *, frames: int) -> Params:
-    """Inference parameters for windows of ``frames`` frames: ``params`` plus, beside every temporal
-    shift's ``xpos``/``ypos``, its ``plan`` (interpolation matrix and joint rows, see
-    :func:`jaxshift.shift.temporal_plan`), so :func:`apply` with ``train=False`` no longer rebuilds
-    them from the positions on every call. The same operations, so the same logits up to how XLA
-    fuses them (~1e-7 relative).
-
-    Raises ValueError if ``frames`` is not a positive multiple of 4; apply then rejects other window
-    lengths with a message naming both. Pure and jittable with ``config`` and ``frames`` static.
-    """
-    if frames <= 0 or frames % TEMPORAL_DOWNSAMPLING:
-        raise ValueError(f"prepare: frames must be a positive multiple of {TEMPORAL_DOWNSAMPLING}, got {frames}")
-    prepared = dict(params)
-    length = frames
-    for spec in block_specs(config.in_channels):
-        block = dict(params[spec.name])
-        tcn = dict(block["tcn1"])
-        for name, stride in (("shift_in", 1), ("shift_out", spec.stride)):
-            positions = tcn[name]
-            plan = shift.temporal_plan(positions["xpos"], positions["ypos"], num_joints=config.num_joints,
-                                       frames=length, stride=stride, dtype=positions["ypos"].dtype)
-            tcn[name] = {**positions, "plan": plan}
-        length //= spec.stride
-        block["tcn1"] = tcn
-        prepared[spec.name] = block
-    return prepared
 
 
 def activations(
@@ -491,98 +400,3 @@ def activations(
     logits, new_state = _network(config, params, state, x, train, captured)
     captured["logits"] = logits
     return captured, new_state
-
-
-def from_original_layout(x: np.ndarray | jax.Array) -> np.ndarray | jax.Array:
-    """The original model input ``(N, C, T, V, M)`` -> jaxshift's ``(N, M, T, V, C)``."""
-    return x.transpose(0, 4, 2, 3, 1)
-
-
-# ---------------------------------------------------------------------------------------------
-# Original state_dict import / export
-# ---------------------------------------------------------------------------------------------
-
-def config_from_state_dict(sd: dict[str, Any], *, shift_gradient: str = "reference") -> ModelConfig:
-    """V, M, K and C read from the shapes of ``l1.gcn1.Feature_Mask``, ``data_bn.weight`` and ``fc.weight``."""
-    for name in ("l1.gcn1.Feature_Mask", "data_bn.weight", "fc.weight"):
-        if name not in sd:
-            raise KeyError(f"state_dict has no '{name}', needed to read the model's shape")
-    mask_shape = tuple(np.shape(sd["l1.gcn1.Feature_Mask"]))
-    if len(mask_shape) != 3 or mask_shape[0] != 1:
-        raise ValueError(f"state_dict 'l1.gcn1.Feature_Mask' has shape {mask_shape}, expected (1, V, C)")
-    _, V, C = mask_shape
-    features = int(np.prod(np.shape(sd["data_bn.weight"])))
-    if features % (V * C) != 0:
-        raise ValueError(f"state_dict 'data_bn.weight' has {features} features, not a multiple of V*C = {V * C}")
-    fc_shape = tuple(np.shape(sd["fc.weight"]))
-    if len(fc_shape) != 2:
-        raise ValueError(f"state_dict 'fc.weight' has shape {fc_shape}, expected (K, {FEATURE_CHANNELS})")
-    return ModelConfig(num_classes=fc_shape[0], num_joints=V, num_persons=features // (V * C),
-                       in_channels=C, shift_gradient=shift_gradient)
-
-
-def from_original_state_dict(sd: dict[str, Any], *, shift_gradient: str = "reference") -> tuple[ModelConfig, Params, State]:
-    """Import an original-format state_dict (names -> arrays, e.g. ``np.load("x.npz")`` or a torch state_dict).
-
-    Strict: a missing or extra key or a wrong shape raises, naming the key and both shapes; the
-    int64 shift buffers must equal the ones the config implies (they are not stored in params).
-    Floating arrays keep their dtype (float32 for released checkpoints).
-    """
-    sd = {name: np.asarray(value) for name, value in sd.items()}
-    config = config_from_state_dict(sd, shift_gradient=shift_gradient)
-    entries = state_dict_entries(config)
-    expected_names = {entry.name for entry in entries}
-    missing = [entry.name for entry in entries if entry.name not in sd]
-    extra = [name for name in sd if name not in expected_names]
-    problems = []
-    if missing:
-        problems.append(f"missing keys: {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''}")
-    if extra:
-        problems.append(f"unexpected keys: {', '.join(extra[:10])}{' ...' if len(extra) > 10 else ''}")
-    for entry in entries:
-        if entry.name in sd and tuple(sd[entry.name].shape) != entry.shape:
-            problems.append(f"'{entry.name}' has shape {tuple(sd[entry.name].shape)}, expected {entry.shape}")
-    if problems:
-        raise ValueError(f"state_dict does not fit Shift-GCN with {config}: " + "; ".join(problems))
-    buffers = shift_buffers(config)
-    params: dict[str, jax.Array] = {}
-    state: dict[str, jax.Array] = {}
-    for entry in entries:
-        value = sd[entry.name]
-        if entry.kind == "buffer":
-            if not np.array_equal(value, buffers[entry.name]):
-                raise ValueError(f"'{entry.name}' is not the standard Shift-GCN shift index for V = {config.num_joints}")
-            continue
-        if entry.init == "count":
-            if not np.issubdtype(value.dtype, np.integer):
-                raise ValueError(f"'{entry.name}' has dtype {value.dtype}, expected an integer count")
-            params_or_state = state
-        else:
-            if not np.issubdtype(value.dtype, np.floating):
-                raise ValueError(f"'{entry.name}' has dtype {value.dtype}, expected a floating-point array")
-            params_or_state = params if entry.kind == "param" else state
-        params_or_state[entry.name] = jnp.asarray(value)
-    return config, unflatten(params), unflatten(state)
-
-
-def to_original_state_dict(config: ModelConfig, params: Params, state: State) -> dict[str, np.ndarray]:
-    """Export to the original names, order and dtypes (float32 arrays, int64 buffers and counts)."""
-    flat_params = flatten(params)
-    flat_state = flatten(state)
-    buffers = shift_buffers(config)
-    sd: dict[str, np.ndarray] = {}
-    for entry in state_dict_entries(config):
-        if entry.kind == "buffer":
-            sd[entry.name] = buffers[entry.name]
-            continue
-        source = flat_params if entry.kind == "param" else flat_state
-        if entry.name not in source:
-            raise KeyError(f"{entry.kind} '{entry.name}' is missing from the {'params' if entry.kind == 'param' else 'state'} tree")
-        value = np.asarray(source[entry.name])
-        if value.shape != entry.shape:
-            raise ValueError(f"'{entry.name}' has shape {value.shape}, expected {entry.shape}")
-        sd[entry.name] = value.astype(np.int64) if entry.init == "count" else value.astype(np.float32)
-    leftover = (set(flat_params) | set(flat_state)) - set(sd)
-    if leftover:
-        raise ValueError(f"params/state hold entries Shift-GCN does not have: {sorted(leftover)}")
-    return sd

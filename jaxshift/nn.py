@@ -105,7 +105,7 @@ def batch_norm(
 #
 # On CPU, XLA hands a dot to its fast matmul library (YNNPACK) only when no operand is contracted
 # over its leading axis; a dot like W^T @ dY (the input gradient of every 1x1 conv, and the forward of
-# Shift_gcn's (C, D) Linear_weight) falls back to a kernel about 2x slower (docs/performance.md). So
+# Shift_gcn's (C, D) Linear_weight) falls back to a slower kernel (docs/performance.md). So
 # the (small) weight is transposed explicitly where needed, behind an optimization barrier that keeps
 # XLA from folding the transpose back into the dot, and the VJP is written out to stay in that form.
 
@@ -146,30 +146,3 @@ def channel_matmul_transposed(weight: jax.Array, x: jax.Array) -> jax.Array:
     """``x @ weight`` over the channel axis with ``weight: (C, D)`` (Shift_gcn's Linear_weight), ``x: (C, ...)``."""
     out = _rows_matmul(weight, x.reshape(x.shape[0], -1), True)
     return out.reshape((weight.shape[1],) + x.shape[1:])
-
-
-# --- materialised activations ---------------------------------------------------------------------
-#
-# XLA's CPU fusion copies a cheap elementwise producer into every consumer. A Shift-GCN block ends in
-# batch norm, the residual add and ReLU, and its output has three consumers in the next block (the
-# spatial shift's gather, the gcn's and the block's residual adds), so in the eval forward the tails
-# of several blocks were recomputed inside each gather fusion, per gathered element: at NTU batch 16
-# the gathers took as long as all the matmuls. `lax.optimization_barrier` does not survive to XLA's
-# fusion pass. A division does: XLA does not copy an op it counts as expensive (a division is one)
-# into several consumers. Dividing by a 1 that XLA cannot prove is 1 makes the block output one
-# buffer, computed once (docs/performance.md, item 15).
-
-def runtime_one(anchor: jax.Array) -> jax.Array:
-    """A float scalar exactly 1, computed from ``anchor``'s first element so that XLA cannot fold it
-    while ``anchor`` is a runtime value (a compile-time constant anchor folds away, and
-    :func:`materialise` with it). 1 for every anchor value, NaN and infinities included."""
-    value = lax.stop_gradient(anchor.reshape(-1)[0])
-    return jnp.where(jnp.isfinite(value), jnp.sign(jnp.abs(value) + 1), 1).astype(anchor.dtype)
-
-
-def materialise(x: jax.Array, one: jax.Array) -> jax.Array:
-    """``x`` itself (``x / 1`` is exact for every float, -0, NaN and infinities included), as one
-    buffer that XLA computes once instead of fusing its producers into each consumer. ``one`` comes
-    from :func:`runtime_one`. For inference: in a training step a plain division was slower (its
-    gradient is a second division), and one with an identity gradient gained at most 5 %."""
-    return x / one

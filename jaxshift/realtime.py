@@ -9,7 +9,7 @@
 Each network is one :class:`Network` (config, params, state). For latency on a small CPU the
 decider, once at construction:
 
-* prepares each network for the window length (:func:`jaxshift.model.prepare`: the temporal shifts'
+* prepares each network for the window length (:func:`jaxshift.inference.prepare`: the temporal shifts'
   interpolation matrices and joint rows are built once instead of on every call);
 * compiles each network with its prepared parameters closed over, so XLA treats them as constants
   (folded batch norm, no per-call argument handling), and spreads the work over the CPU devices JAX
@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import checkpoint, model, tuning
+from jaxshift import checkpoint, cost, inference, model, tuning
 from jaxshift.fusion import (
     CASES,
     COMBINATIONS,
@@ -107,8 +107,8 @@ def assign_devices(costs: Mapping[str, float], devices: Sequence[Any]) -> dict[s
 
 
 def member_costs(networks: Mapping[str, Network], frames: int) -> dict[str, tuple[int, ...]]:
-    """Per member, the multiply-adds of each block and, last, of the fc (:func:`jaxshift.model.block_macs`)."""
-    return {name: (*model.block_macs(network.config, frames), model.FEATURE_CHANNELS * network.config.num_classes)
+    """Per member, the multiply-adds of each block and, last, of the fc (:func:`jaxshift.cost.block_macs`)."""
+    return {name: (*cost.block_macs(network.config, frames), model.FEATURE_CHANNELS * network.config.num_classes)
             for name, network in networks.items()}
 
 
@@ -162,10 +162,11 @@ def _scores_key(member: str) -> str:
     return f"scores:{member}"
 
 
-def _prepared(network: Network, frames: int, device: Any) -> tuple[Any, Any]:
+def _prepared(network: Network, frames: int, device: Any) -> tuple[Any, Any, Any]:
+    """(params, state, plans) of ``network`` on ``device``, the plans for ``frames``-frame windows."""
     params = jax.device_put(network.params, device)
-    prepared = jax.jit(lambda p: model.prepare(network.config, p, frames=frames))(params)
-    return prepared, jax.device_put(network.state, device)
+    plans = jax.jit(lambda p: inference.prepare(network.config, p, frames=frames))(params)
+    return params, jax.device_put(network.state, device), plans
 
 
 def _softmax(logits: jax.Array) -> jax.Array:
@@ -186,8 +187,8 @@ def _group_stage(networks: Mapping[str, Network], names: Sequence[str], frames: 
     members = [(networks[name].config, *_prepared(networks[name], frames, device)) for name in names]
 
     def scores(*arguments: jax.Array) -> tuple[jax.Array, ...]:
-        return tuple(_softmax(model.apply(config, prepared, state, x, train=False)[0])
-                     for (config, prepared, state), x in zip(members, arguments))
+        return tuple(_softmax(inference.apply(config, params, state, x, plans=plans))
+                     for (config, params, state, plans), x in zip(members, arguments))
 
     return _stage("+".join(names), device, scores, [*names, *after], [_scores_key(name) for name in names])
 
@@ -198,14 +199,16 @@ def _split_stages(networks: Mapping[str, Network], plan: SplitPlan, frames: int,
     device_a, device_b = devices
     split = networks[plan.split]
     head_label, tail_label = f"{plan.split}[:{plan.blocks}]", f"{plan.split}[{plan.blocks}:]"
-    head_params = _prepared(split, frames, device_b)
-    tail_params = jax.device_put(head_params, device_a)  # the same prepared network, not prepared twice
+    head_params, head_state, head_plans = _prepared(split, frames, device_b)
+    # The same prepared network, not prepared twice.
+    tail_params, tail_state, tail_plans = jax.device_put((head_params, head_state, head_plans), device_a)
 
     def head(x: jax.Array) -> tuple[jax.Array]:
-        return (model.apply_head(split.config, *head_params, x, blocks=plan.blocks),)
+        return (inference.apply_head(split.config, head_params, head_state, x, blocks=plan.blocks, plans=head_plans),)
 
     def tail(h: jax.Array, _after: jax.Array) -> tuple[jax.Array]:
-        return (_softmax(model.apply_tail(split.config, *tail_params, h, blocks=plan.blocks)),)
+        return (_softmax(inference.apply_tail(split.config, tail_params, tail_state, h, blocks=plan.blocks,
+                                              plans=tail_plans)),)
 
     return [
         _stage(head_label, device_b, head, [plan.split], [head_label]),

@@ -132,40 +132,8 @@ def _split_position(position: jax.Array, length_in: int, window: int) -> tuple[j
     return start, fraction
 
 
-def _windows(x: jax.Array, start: jax.Array, axis: int, window: int) -> jax.Array:
-    """Per channel c (axis 0), ``x[c]`` along ``axis`` read at ``start[c] + j`` for j < window, zero outside."""
-    pad = [(0, 0)] * x.ndim
-    pad[axis] = (window, window)
-    padded = jnp.pad(x, pad)
-    inner_axis = axis - 1  # the channel axis is mapped away by vmap
-    return jax.vmap(lambda row, s: lax.dynamic_slice_in_dim(row, s + window, window, axis=inner_axis))(padded, start)
-
-
-def _taps(window_values: jax.Array, axis: int, length_out: int, stride: int) -> tuple[jax.Array, jax.Array]:
-    """The low and high interpolation taps of every output position from the read windows."""
-    if stride == 1:
-        low = lax.slice_in_dim(window_values, 0, length_out, axis=axis)
-        high = lax.slice_in_dim(window_values, 1, length_out + 1, axis=axis)
-        return low, high
-    # stride 2: the window is exactly 2*L_out long, pairs (2t, 2t+1) are the two taps of output t.
-    shape = window_values.shape[:axis] + (length_out, 2) + window_values.shape[axis + 1:]
-    paired = window_values.reshape(shape)
-    return lax.index_in_dim(paired, 0, axis + 1, keepdims=False), lax.index_in_dim(paired, 1, axis + 1, keepdims=False)
-
-
 def _broadcast_channel(values: jax.Array, ndim: int) -> jax.Array:
     return values.reshape((-1,) + (1,) * (ndim - 1))
-
-
-def _shift_axis(x: jax.Array, position: jax.Array, axis: int, stride: int) -> jax.Array:
-    """Interpolate ``x`` along ``axis`` at ``t*stride + position[c]`` by per-channel windowed reads."""
-    length_in = x.shape[axis]
-    length_out = length_in // stride
-    window = _window_length(length_out, stride)
-    start, fraction = _split_position(position, length_in, window)
-    low, high = _taps(_windows(x, start, axis, window), axis, length_out, stride)
-    weight = _broadcast_channel(fraction.astype(x.dtype), x.ndim)
-    return low * (1 - weight) + high * weight
 
 
 def _sum_per_channel(values: jax.Array) -> jax.Array:
@@ -175,12 +143,6 @@ def _sum_per_channel(values: jax.Array) -> jax.Array:
 def _effective_ypos(ypos, stride):
     # The original adds 0.5 to ypos for strided shifts, so stride 2 with ypos = 0 averages frames 2t, 2t+1.
     return ypos + 0.5 if stride != 1 else ypos
-
-
-def _forward_windows(x, xpos, ypos, stride):
-    """The windowed-read formulation of the whole shift (frames, then joints); the plain-autodiff reference."""
-    frames = _shift_axis(x, _effective_ypos(ypos, stride), axis=3, stride=stride)
-    return _shift_axis(frames, xpos, axis=1, stride=1)
 
 
 # --- frame axis: one batched matmul per shift with a per-channel interpolation matrix ----------------
@@ -222,7 +184,7 @@ def _frame_shift_backward(grad: jax.Array, x: jax.Array, matrix: jax.Array, diff
     grad_rows = grad.reshape(C, V * B, grad.shape[3])
     grad_x = _batched_matmul(grad_rows, matrix, (2, 2)).reshape(x.shape)
     # sum_{vb,t} grad * (x @ D): the product in the forward's form (contracting x's minor axis), which
-    # XLA's CPU matmul library takes; x^T grad (contracting the long V*B axis) ran 1.5-2.4x slower.
+    # XLA's CPU matmul library takes; x^T grad (contracting the long V*B axis) ran slower.
     raw = jnp.sum(grad_rows * _batched_matmul(x.reshape(C, V * B, T), difference, (2, 1)), axis=(1, 2))
     return grad_x, raw
 
@@ -233,7 +195,7 @@ def _frame_shift_backward(grad: jax.Array, x: jax.Array, matrix: jax.Array, diff
 # both linear per channel with zero padding, so they commute (exactly, up to float rounding). In this
 # order XLA fuses the gathers and their weights with the batch norm that feeds them, and the frame
 # matmul ends the shift, so a block's output is materialised once instead of being recomputed by each
-# of its consumers (a batch-1 network went from 141 to 111 ops; docs/performance.md, item 10). In
+# of its consumers (fewer ops per network; docs/performance.md). In
 # training the order measured the same speed; it is used there too so both compute the same thing.
 #
 # Padding the joint axis by one zero row on each side, channel c's output joint v reads rows
@@ -301,8 +263,8 @@ class TemporalPlan(NamedTuple):
     ``c*V + v`` reads for its two joint taps; joint_low_weight, joint_high_weight: ``(C*V,)`` the taps'
     weights, 0 where a tap falls outside ``[0, V)`` (its row index is then clamped in range). The zero
     weight stands for the zero padding, so no padded copy of x is made: at batch 1 that removes one
-    op per shift (docs/performance.md, item 11). Built once per checkpoint by :func:`temporal_plan`
-    (``jaxshift.model.prepare``).
+    op per shift (docs/performance.md). Built once per checkpoint by :func:`temporal_plan`
+    (``jaxshift.inference.prepare``).
     """
 
     frame_matrix: jax.Array
@@ -431,13 +393,3 @@ def temporal_shift(
         raise ValueError(f"temporal_shift expects x: (C, V, B, T), got shape {x.shape}")
     _check_shift_arguments(x.shape[0], xpos, ypos, stride, gradient, x.shape[3])
     return _temporal_shift(x, xpos, ypos, stride, gradient)
-
-
-def temporal_shift_plain(x: jax.Array, xpos: jax.Array, ypos: jax.Array, *, stride: int = 1) -> jax.Array:
-    """The same forward without a custom VJP: ``jax.grad`` through it gives the true (autodiff) gradient.
-
-    It is the windowed-read formulation (per-channel dynamic slices), independent of the matmul one
-    :func:`temporal_shift` uses: tests compare the two. Its backward is the slow scatter-add the
-    custom VJP avoids.
-    """
-    return _forward_windows(x, xpos, ypos, stride)

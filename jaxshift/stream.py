@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import checkpoint, model
+from jaxshift import checkpoint, inference
 from jaxshift.config import load_yaml
 from jaxshift.data import with_validity
 from jaxshift.dataset import make_sequence
@@ -293,12 +293,12 @@ class _Scorer:
 
     def __init__(self, network: Network, frames: int, device: Any) -> None:
         params = jax.device_put(network.params, device)
-        prepared = jax.jit(lambda p: model.prepare(network.config, p, frames=frames))(params)
+        plans = jax.jit(lambda p: inference.prepare(network.config, p, frames=frames))(params)
         state = jax.device_put(network.state, device)
         config = network.config
 
         def scores(x: jax.Array) -> jax.Array:
-            logits, _ = model.apply(config, prepared, state, x, train=False)
+            logits = inference.apply(config, params, state, x, plans=plans)
             return jax.nn.softmax(logits[0].astype(jnp.float32))
 
         sharding = jax.sharding.SingleDeviceSharding(device)

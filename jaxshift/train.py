@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from jaxshift import checkpoint, model, tree
+from jaxshift import checkpoint, inference, model, state_dict, tree
 from jaxshift.augment import AugmentConfig, augment, drop_missing_joints, missing_patterns
 from jaxshift.config import load_yaml, merge, parse_override, to_dict
 from jaxshift.data import (
@@ -217,7 +217,7 @@ def make_eval_step(model_config: model.ModelConfig):
     ks = tuple(k for k in TOPK if k <= model_config.num_classes)
 
     def step(params, state, x, labels, valid):
-        logits, _ = model.apply(model_config, params, state, x, train=False)
+        logits = inference.apply(model_config, params, state, x)
         weight = valid.astype(jnp.float32)
         # Rank of the true class: how many classes score higher (ties go to the lower index, like argmax).
         true_score = jnp.take_along_axis(logits, labels[:, None], axis=-1)
@@ -617,7 +617,7 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
         "last_val": last_val,
         "train_samples_per_s": float(np.median(rates)) if rates else None,
         "devices": parallel.num_devices,
-        "parameters": model.parameter_count(prepared.model_config),
+        "parameters": state_dict.parameter_count(prepared.model_config),
         "trainable_parameters": int(sum(np.size(leaf) for name, leaf in tree.flatten(prepared.params).items()
                                         if name in trainable)),
         "learnable_blocks": list(prepared.learnable_blocks) if prepared.learnable_blocks else "all",

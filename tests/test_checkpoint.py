@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshift import checkpoint, files, model
+from jaxshift import checkpoint, files, model, state_dict
 from jaxshift.tree import flatten
 
 CONFIG = model.ModelConfig(num_classes=7, num_joints=12, num_persons=1, shift_gradient="autodiff")
@@ -343,12 +343,12 @@ def test_save_validates_meta_and_trees(tmp_path: Path) -> None:
 
 def test_read_original_npz_round_trips_through_the_model(tmp_path: Path) -> None:
     params, state = _model()
-    sd = model.to_original_state_dict(CONFIG, params, state)
+    sd = state_dict.to_original_state_dict(CONFIG, params, state)
     path = tmp_path / "original.npz"
     np.savez(path, **sd)
     read = checkpoint.read_original_state_dict(path)
     assert list(read) == list(sd) and all(read[k].dtype == sd[k].dtype for k in sd)
-    config, params_back, _ = model.from_original_state_dict(read, shift_gradient="autodiff")
+    config, params_back, _ = state_dict.from_original_state_dict(read, shift_gradient="autodiff")
     assert config == CONFIG
     assert np.array_equal(params_back["l3"]["tcn1"]["shift_in"]["ypos"], params["l3"]["tcn1"]["shift_in"]["ypos"])
 
@@ -371,7 +371,7 @@ def test_reading_pt_without_torch_is_a_clear_error(tmp_path: Path, monkeypatch) 
 def test_reading_pt_with_torch(tmp_path: Path) -> None:
     torch = pytest.importorskip("torch")
     params, state = _model()
-    sd = model.to_original_state_dict(CONFIG, params, state)
+    sd = state_dict.to_original_state_dict(CONFIG, params, state)
     path = tmp_path / "original.pt"
     torch.save({name: torch.from_numpy(np.array(value)) for name, value in sd.items()}, path)
     read = checkpoint.read_original_state_dict(path)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from jaxshift import model, shift
+from jaxshift import cost, inference, model, shift, state_dict
 from jaxshift.config import ConfigError, build
 from jaxshift.skeleton import LAYOUTS
 from jaxshift.tree import flatten, unflatten
@@ -34,14 +34,14 @@ def test_parameter_count_formula_for_every_layout(layout: str, num_persons: int)
     V, K = LAYOUTS[layout].num_joints, 18
     config = model.ModelConfig(num_classes=K, num_joints=V, num_persons=num_persons)
     expected = 578112 + 3971 * V + 6 * num_persons * V + 257 * K
-    assert model.parameter_count(config) == expected
+    assert state_dict.parameter_count(config) == expected
     assert _count(model.init(jax.random.PRNGKey(0), config)[0]) == expected
 
 
 def test_parameter_counts_quoted_in_the_reference() -> None:
     for (V, M, K), count in {(25, 2, 60): 693107, (25, 2, 120): 708527, (15, 1, 50): 650617,
                              (39, 1, 18): 737841, (12, 1, 18): 630462}.items():
-        assert model.parameter_count(model.ModelConfig(num_classes=K, num_joints=V, num_persons=M)) == count
+        assert state_dict.parameter_count(model.ModelConfig(num_classes=K, num_joints=V, num_persons=M)) == count
 
 
 def test_init_structure_names_and_blocks() -> None:
@@ -152,14 +152,14 @@ def test_small_jitted_train_step_updates_state_and_gives_sign_gradients() -> Non
 
 def test_state_dict_round_trip_from_init_is_exact() -> None:
     params, state = small_model()
-    sd = model.to_original_state_dict(SMALL, params, state)
+    sd = state_dict.to_original_state_dict(SMALL, params, state)
     assert list(sd) == [entry.name for entry in model.state_dict_entries(SMALL)]
     assert sd["l1.gcn1.shift_in"].dtype == np.int64 and sd["l1.gcn1.shift_in"].shape == (4 * 3,)
     assert sd["l1.gcn1.bn.num_batches_tracked"].dtype == np.int64 and sd["l1.gcn1.bn.num_batches_tracked"].shape == ()
     assert sd["fc.weight"].dtype == np.float32
-    config, params_back, state_back = model.from_original_state_dict(sd)
+    config, params_back, state_back = state_dict.from_original_state_dict(sd)
     assert config == SMALL
-    again = model.to_original_state_dict(config, params_back, state_back)
+    again = state_dict.to_original_state_dict(config, params_back, state_back)
     assert list(again) == list(sd)
     for name in sd:
         assert again[name].dtype == sd[name].dtype and np.array_equal(again[name], sd[name]), name
@@ -168,9 +168,9 @@ def test_state_dict_round_trip_from_init_is_exact() -> None:
 def test_state_dict_round_trip_of_the_reference_file_is_exact() -> None:
     path = shared_path("fixtures", "shiftgcn", "V25_M2_K60_T64", "state_dict.npz")
     reference = dict(np.load(path))
-    config, params, state = model.from_original_state_dict(reference)
+    config, params, state = state_dict.from_original_state_dict(reference)
     assert (config.num_joints, config.num_persons, config.num_classes, config.in_channels) == (25, 2, 60, 3)
-    exported = model.to_original_state_dict(config, params, state)
+    exported = state_dict.to_original_state_dict(config, params, state)
     assert list(exported) == list(reference)
     for name, value in reference.items():
         assert exported[name].dtype == value.dtype, name
@@ -179,20 +179,20 @@ def test_state_dict_round_trip_of_the_reference_file_is_exact() -> None:
 
 def test_state_dict_errors_name_the_key_and_both_shapes() -> None:
     params, state = small_model()
-    sd = model.to_original_state_dict(SMALL, params, state)
+    sd = state_dict.to_original_state_dict(SMALL, params, state)
     missing = {k: v for k, v in sd.items() if k != "l3.tcn1.bn2.bias"}
     with pytest.raises(ValueError, match="missing keys: l3.tcn1.bn2.bias"):
-        model.from_original_state_dict(missing)
+        state_dict.from_original_state_dict(missing)
     with pytest.raises(ValueError, match="unexpected keys: l11.gcn1.Linear_weight"):
-        model.from_original_state_dict({**sd, "l11.gcn1.Linear_weight": np.zeros((2, 2), np.float32)})
+        state_dict.from_original_state_dict({**sd, "l11.gcn1.Linear_weight": np.zeros((2, 2), np.float32)})
     wrong = {**sd, "l4.gcn1.Linear_weight": np.zeros((64, 32), np.float32)}
     with pytest.raises(ValueError, match=r"'l4.gcn1.Linear_weight' has shape \(64, 32\), expected \(64, 64\)"):
-        model.from_original_state_dict(wrong)
+        state_dict.from_original_state_dict(wrong)
     bad_index = {**sd, "l2.gcn1.shift_out": sd["l2.gcn1.shift_out"][::-1].copy()}
     with pytest.raises(ValueError, match="l2.gcn1.shift_out"):
-        model.from_original_state_dict(bad_index)
+        state_dict.from_original_state_dict(bad_index)
     with pytest.raises(KeyError, match="fc.weight"):
-        model.from_original_state_dict({k: v for k, v in sd.items() if k != "fc.weight"})
+        state_dict.from_original_state_dict({k: v for k, v in sd.items() if k != "fc.weight"})
 
 
 def test_tree_flatten_unflatten() -> None:
@@ -214,8 +214,8 @@ def test_autodiff_mode_gives_the_true_position_gradients() -> None:
     io = np.load(folder / "io.npz")
     expected = np.load(folder / "autodiff_position_grads_f64.npz")
     with jax.enable_x64(True):
-        config, params, state = model.from_original_state_dict(sd, shift_gradient="autodiff")
-        x = jnp.asarray(model.from_original_layout(io["x"]), jnp.float64)
+        config, params, state = state_dict.from_original_state_dict(sd, shift_gradient="autodiff")
+        x = jnp.asarray(state_dict.from_original_layout(io["x"]), jnp.float64)
         _, grads = _train_step(config)(params, state, x, jnp.asarray(io["labels"]))
         flat = {k: np.asarray(v) for k, v in flatten(grads).items()}
     for name in expected.files:
@@ -225,31 +225,31 @@ def test_autodiff_mode_gives_the_true_position_gradients() -> None:
 
 def test_a_forward_split_at_any_block_equals_the_whole() -> None:
     params, state = small_model()
-    prepared = model.prepare(SMALL, params, frames=8)
+    plans = inference.prepare(SMALL, params, frames=8)
     x = jnp.asarray(np.random.default_rng(5).normal(size=(3, 2, 8, 4, 3)), jnp.float32)
-    whole = np.asarray(model.apply(SMALL, prepared, state, x, train=False)[0])
+    whole = np.asarray(inference.apply(SMALL, params, state, x, plans=plans))
     shapes = []
     for blocks in range(len(model.block_specs()) + 1):
-        head = model.apply_head(SMALL, prepared, state, x, blocks=blocks)
+        head = inference.apply_head(SMALL, params, state, x, blocks=blocks, plans=plans)
         shapes.append(head.shape)
-        np.testing.assert_array_equal(np.asarray(model.apply_tail(SMALL, prepared, state, head, blocks=blocks)),
-                                      whole, err_msg=f"split after {blocks} blocks")
+        tail = inference.apply_tail(SMALL, params, state, head, blocks=blocks, plans=plans)
+        np.testing.assert_array_equal(np.asarray(tail), whole, err_msg=f"split after {blocks} blocks")
     # (C, V, N*M, T) after data_bn, l4 (64 channels), l8 (256 channels, T/4).
     assert (shapes[0], shapes[4], shapes[8]) == ((3, 4, 6, 8), (64, 4, 6, 8), (256, 4, 6, 2))
     for blocks in (-1, 11, True, 2.0):
         with pytest.raises(ValueError, match="blocks must be an int from 0 to 10"):
-            model.apply_head(SMALL, prepared, state, x, blocks=blocks)
+            inference.apply_head(SMALL, params, state, x, blocks=blocks, plans=plans)
 
 
 def test_block_costs_add_up_to_the_model_cost() -> None:
-    per_block = model.block_macs(SMALL, 32)
+    per_block = cost.block_macs(SMALL, 32)
     assert len(per_block) == 10
-    assert sum(per_block) + model.FEATURE_CHANNELS * SMALL.num_classes == model.forward_macs(SMALL, 32)
+    assert sum(per_block) + model.FEATURE_CHANNELS * SMALL.num_classes == cost.forward_macs(SMALL, 32)
     # l2 (64 -> 64, T=32, V*M=8 joints): gcn linear + temporal linear, 64 * 64 * 8 * 32 each.
     assert per_block[1] == 2 * 64 * 64 * 8 * 32
 
 
-def test_prepared_parameters_give_the_same_eval_logits_and_refuse_training() -> None:
+def test_inference_gives_the_eval_logits_with_and_without_plans() -> None:
     params, state = small_model()
     rng = np.random.default_rng(3)
     flat = flatten(params)
@@ -258,15 +258,16 @@ def test_prepared_parameters_give_the_same_eval_logits_and_refuse_training() -> 
             flat[name] = jnp.asarray(rng.uniform(-3.0, 3.0, flat[name].shape), jnp.float32)
     params = unflatten(flat)
     x = jnp.asarray(rng.normal(size=(2, 2, 8, 4, 3)), jnp.float32)
-    prepared = model.prepare(SMALL, params, frames=8)
-    assert isinstance(prepared["l5"]["tcn1"]["shift_out"]["plan"], shift.TemporalPlan)
-    assert prepared["l5"]["tcn1"]["shift_out"]["plan"].frame_matrix.shape == (128, 8, 4)
-    forward = jax.jit(lambda p, x: model.apply(SMALL, p, state, x, train=False)[0])
+    plans = inference.prepare(SMALL, params, frames=8)
+    assert isinstance(plans["l5"]["shift_out"], shift.TemporalPlan)
+    assert plans["l5"]["shift_out"].frame_matrix.shape == (128, 8, 4)
+    plain = np.asarray(jax.jit(lambda p, x: model.apply(SMALL, p, state, x, train=False)[0])(params, x))
+    # The materialised block outputs are exact: the same bits as the plain eval forward.
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda p, x: inference.apply(SMALL, p, state, x))(params, x)), plain)
     # The same operations; XLA may fuse them differently when the plans are inputs (~1e-7 relative).
-    np.testing.assert_allclose(np.asarray(forward(prepared, x)), np.asarray(forward(params, x)), rtol=1e-5, atol=1e-6)
-    with pytest.raises(ValueError, match="for inference only"):
-        model.apply(SMALL, prepared, state, x, train=True)
+    planned = jax.jit(lambda p, plans, x: inference.apply(SMALL, p, state, x, plans=plans))(params, plans, x)
+    np.testing.assert_allclose(np.asarray(planned), plain, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="prepare the model again"):
-        model.apply(SMALL, prepared, state, x[:, :, :4], train=False)
+        inference.apply(SMALL, params, state, x[:, :, :4], plans=plans)
     with pytest.raises(ValueError, match="multiple of 4, got 6"):
-        model.prepare(SMALL, params, frames=6)
+        inference.prepare(SMALL, params, frames=6)

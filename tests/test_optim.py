@@ -95,7 +95,7 @@ def test_train_step_two_sgd_steps_match_reference_float64():
     optimiser on the model's gradients; this checks the step fit() runs.)"""
     import jax
 
-    from jaxshift import model
+    from jaxshift import state_dict
     from jaxshift.train import make_train_step
 
     root = shared_path("fixtures", "shiftgcn", "V15_M1_K50_T32")
@@ -103,8 +103,8 @@ def test_train_step_two_sgd_steps_match_reference_float64():
     start = {k: (v.astype(np.float64) if v.dtype.kind == "f" else v) for k, v in np.load(root / "state_dict.npz").items()}
     io = np.load(root / "io.npz")
     with jax.enable_x64(True):
-        config, params, state = model.from_original_state_dict(start)
-        x = jnp.asarray(model.from_original_layout(io["x"].astype(np.float64)))
+        config, params, state = state_dict.from_original_state_dict(start)
+        x = jnp.asarray(state_dict.from_original_layout(io["x"].astype(np.float64)))
         labels = jnp.asarray(io["labels"].astype(np.int32))
         sgd = make_sgd(OptimConfig(lr=0.1, momentum=0.9, nesterov=True), params)  # default decay rules
         step = make_train_step(config, sgd, donate=False)

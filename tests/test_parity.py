@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from jaxshift import model
+from jaxshift import model, state_dict
 from jaxshift.tree import flatten
 
 FIXTURES = ("V15_M1_K50_T32", "V25_M2_K60_T64")
@@ -39,10 +39,10 @@ def _inputs(name: str, precision: int) -> tuple[model.ModelConfig, Any, Any, np.
     sd = {k: (v.astype(dtype) if v.dtype.kind == "f" else v) for k, v in np.load(folder / "state_dict.npz").items()}
     io = np.load(folder / "io.npz")
     with jax.enable_x64(precision == 64):
-        config, params, state = model.from_original_state_dict(sd)
+        config, params, state = state_dict.from_original_state_dict(sd)
         params = jax.tree.map(np.asarray, params)
         state = jax.tree.map(np.asarray, state)
-    x = model.from_original_layout(io["x"]).astype(dtype)
+    x = state_dict.from_original_layout(io["x"]).astype(dtype)
     meta = json.loads((folder / "meta.json").read_text())
     return config, params, state, x, io["labels"], meta
 
@@ -231,7 +231,7 @@ def test_two_reference_sgd_steps_v15() -> None:
             grads = jax.tree.map(np.asarray, grads)
             params, opt_state = sgd.update(params, grads, opt_state, 0.1)
             losses.append(float(loss))
-        after = model.to_original_state_dict(config, params, state)
+        after = state_dict.to_original_state_dict(config, params, state)
         after64 = {**{k: np.asarray(v) for k, v in flatten(params).items()},
                    **{k: np.asarray(v) for k, v in flatten(state).items()}}
     assert losses[0] == pytest.approx(float(reference["loss_step1"]), rel=1e-12)

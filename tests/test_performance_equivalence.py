@@ -1,7 +1,7 @@
 """The fast formulations of the performance work equal the reference ones (issue 7).
 
 * The temporal shift's interpolation-matrix frame pass and its row-gather joint pass against the
-  windowed-read formulation ``temporal_shift_plain``, forward and every gradient, for trained-like,
+  windowed-read formulation ``reference_shift.temporal_shift_windowed``, forward and every gradient, for trained-like,
   fractional and far out-of-range positions.
 * The 1x1 convolutions' library-form matmuls (explicit weight transpose, custom VJP) against plain
   ``jnp.dot`` under autodiff, forward and both gradients.
@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from experiments.benchmark import DEFAULT_CASES, forward_macs
-from jaxshift import model, nn, shift
+from jaxshift import inference, model, nn, shift
+from reference_shift import temporal_shift_windowed
 
 
 @lru_cache(maxsize=None)
@@ -30,7 +31,7 @@ def _vjps(stride: int):
         return (out,) + pullback(cotangent)
 
     fast = jax.jit(lambda *a: run(lambda x, p, q: shift.temporal_shift(x, p, q, stride=stride, gradient="autodiff"), *a))
-    plain = jax.jit(lambda *a: run(lambda x, p, q: shift.temporal_shift_plain(x, p, q, stride=stride), *a))
+    plain = jax.jit(lambda *a: run(lambda x, p, q: temporal_shift_windowed(x, p, q, stride=stride), *a))
     return fast, plain
 
 
@@ -58,7 +59,7 @@ def test_joint_pass_edge_positions_are_exact() -> None:
     xpos = jnp.asarray([-1.0, np.nextafter(np.float32(1.0), np.float32(0.0)), 0.0, -1e-8], jnp.float32)
     ypos = jnp.asarray([0.5, -0.5, 3.0, -2.0], jnp.float32)
     fast = shift.temporal_shift(x, xpos, ypos, stride=1)
-    plain = shift.temporal_shift_plain(x, xpos, ypos, stride=1)
+    plain = temporal_shift_windowed(x, xpos, ypos, stride=1)
     np.testing.assert_allclose(np.asarray(fast), np.asarray(plain), rtol=1e-6, atol=1e-6)
 
 
@@ -95,22 +96,22 @@ def test_channel_matmuls_equal_plain_dot_with_gradients(transposed: bool) -> Non
 
 def test_runtime_one_is_exactly_one_for_every_anchor() -> None:
     anchors = jnp.asarray([0.0, -0.0, 1.5, -3e38, 1e-42, np.inf, -np.inf, np.nan], jnp.float32)
-    ones = jax.jit(jax.vmap(lambda a: nn.runtime_one(a[None])))(anchors)
+    ones = jax.jit(jax.vmap(lambda a: inference.runtime_one(a[None])))(anchors)
     assert ones.dtype == jnp.float32
     np.testing.assert_array_equal(np.asarray(ones), np.ones(anchors.shape, np.float32))
-    assert nn.runtime_one(jnp.zeros((2, 3), jnp.bfloat16)).dtype == jnp.bfloat16
+    assert inference.runtime_one(jnp.zeros((2, 3), jnp.bfloat16)).dtype == jnp.bfloat16
 
 
 def test_materialise_is_the_identity_bit_for_bit() -> None:
     # No subnormals: XLA's CPU kernels flush them to zero in every op, this one no differently.
     values = np.asarray([0.0, -0.0, 1.0, -2.5, 1.2e-38, 3e38, np.inf, -np.inf, np.nan], np.float32)
     values = np.concatenate([values, np.random.default_rng(0).normal(size=55).astype(np.float32)])
-    out = jax.jit(lambda x, anchor: nn.materialise(x, nn.runtime_one(anchor)))(values, jnp.asarray([np.nan]))
+    out = jax.jit(lambda x, anchor: inference.materialise(x, inference.runtime_one(anchor)))(values, jnp.asarray([np.nan]))
     np.testing.assert_array_equal(np.asarray(out).view(np.int32), values.view(np.int32))
 
 
 def test_eval_forward_divides_once_per_block_even_with_constant_parameters() -> None:
-    """The division that materialises each block's output (item 15 of docs/performance.md) is anchored
+    """The division that materialises each block's output (docs/performance.md) is anchored
     on the input, so XLA keeps it whether the parameters are arguments (the eval forward) or
     constants (the live decider's programs); nothing else in an eval forward divides."""
     config = model.ModelConfig(num_classes=3, num_joints=3, num_persons=1)
@@ -120,9 +121,11 @@ def test_eval_forward_divides_once_per_block_even_with_constant_parameters() -> 
     def divides(function, *arguments) -> int:
         return function.lower(*arguments).compile().as_text().count(" divide(")
 
-    with_arguments = jax.jit(lambda p, x: model.apply(config, p, state, x, train=False)[0])
-    with_constants = jax.jit(lambda x: model.apply(config, params, state, x, train=False)[0])
-    head = jax.jit(lambda x: model.apply_head(config, params, state, x, blocks=4))
+    with_arguments = jax.jit(lambda p, x: inference.apply(config, p, state, x))
+    with_constants = jax.jit(lambda x: inference.apply(config, params, state, x))
+    head = jax.jit(lambda x: inference.apply_head(config, params, state, x, blocks=4))
     assert divides(with_arguments, params, x) == len(model.block_specs())
     assert divides(with_constants, x) == len(model.block_specs())
     assert divides(head, x) == 4
+    # The paper's model itself stays plain: the trick lives in jaxshift.inference only.
+    assert divides(jax.jit(lambda p, x: model.apply(config, p, state, x, train=False)[0]), params, x) == 0

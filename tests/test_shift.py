@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from conftest import shared_path
 from jaxshift import shift
+from reference_shift import temporal_shift_windowed
 
 
 def to_compute(x: np.ndarray) -> jax.Array:
@@ -63,7 +64,7 @@ def _vjp_function(stride: int, gradient: str):
 @lru_cache(maxsize=None)
 def _plain_vjp_function(stride: int):
     def run(x, xpos, ypos, cotangent):
-        out, pullback = jax.vjp(lambda *a: shift.temporal_shift_plain(*a, stride=stride), x, xpos, ypos)
+        out, pullback = jax.vjp(lambda *a: temporal_shift_windowed(*a, stride=stride), x, xpos, ypos)
         return (out,) + pullback(cotangent)
 
     return jax.jit(run)
@@ -190,7 +191,7 @@ def test_backward_passes_contain_no_scatter() -> None:
     jaxpr = jax.make_jaxpr(jax.grad(lambda x: (shift.spatial_shift(x, perm) ** 2).sum()))(x)
     assert "scatter" not in str(jaxpr)
     # ...whereas plain autodiff of the same forward does scatter (so the check above means something).
-    plain = jax.make_jaxpr(jax.grad(lambda x: shift.temporal_shift_plain(x, positions + 0.3, positions).sum()))(x)
+    plain = jax.make_jaxpr(jax.grad(lambda x: temporal_shift_windowed(x, positions + 0.3, positions).sum()))(x)
     assert "scatter" in str(plain)
 
 
@@ -248,7 +249,7 @@ def test_precomputed_plan_gives_the_identical_forward(stride: int) -> None:
     # Taps outside the skeleton (xpos -2.5 and 9.0) get weight 0 instead of reading a zero pad row.
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     assert "pad" not in str(jax.make_jaxpr(lambda x: shift.apply_temporal_plan(x, plan))(x))
-    np.testing.assert_allclose(np.asarray(got), np.asarray(shift.temporal_shift_plain(x, xpos, ypos, stride=stride)),
+    np.testing.assert_allclose(np.asarray(got), np.asarray(temporal_shift_windowed(x, xpos, ypos, stride=stride)),
                                rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match=r"plan was built for \(C, T_in\) = \(6, 8\).*\(6, 5, 2, 4\)"):
         shift.apply_temporal_plan(x[..., :4], plan)

@@ -68,14 +68,14 @@ def test_agrees_with_torch_load() -> None:
 def test_a_shift_gcn_state_dict_saved_by_torch_imports_without_torch(tmp_path) -> None:
     torch = pytest.importorskip("torch", reason="writing the .pt file needs torch")
     from experiments.torch_shiftgcn import ShiftGCN
-    from jaxshift import model
+    from jaxshift import state_dict
 
     path = tmp_path / "shiftgcn.pt"
     torch.save(ShiftGCN(num_class=4, num_point=5, num_person=2).state_dict(), path)
     got = torch_pickle.read_state_dict(path)
     want = {k: v.numpy() for k, v in torch.load(path, weights_only=True).items()}
     _assert_same(got, want)
-    config, _, _ = model.from_original_state_dict(got)  # strict: every name, shape and shift index
+    config, _, _ = state_dict.from_original_state_dict(got)  # strict: every name, shape and shift index
     assert (config.num_classes, config.num_joints, config.num_persons) == (4, 5, 2)
 
 

@@ -20,7 +20,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from conftest import shared_path  # noqa: E402
 from experiments import torch_shiftgcn as ts  # noqa: E402
-from jaxshift import model  # noqa: E402
+from jaxshift import model, state_dict  # noqa: E402
 from jaxshift.tree import flatten  # noqa: E402
 
 FIXTURES = ("V15_M1_K50_T32", "V25_M2_K60_T64")
@@ -94,10 +94,10 @@ def test_state_dict_names_and_order_are_jaxshifts() -> None:
     assert list(net.state_dict()) == names
     shapes = {entry.name: entry.shape for entry in model.state_dict_entries(config)}
     assert all(tuple(value.shape) == shapes[key] for key, value in net.state_dict().items())
-    buffers = model.shift_buffers(config)
+    buffers = state_dict.shift_buffers(config)
     assert all(np.array_equal(net.state_dict()[key].numpy(), value) for key, value in buffers.items())
     trainable = sum(p.numel() for p in net.parameters() if p.requires_grad)
-    assert trainable == model.parameter_count(config)
+    assert trainable == state_dict.parameter_count(config)
 
 
 # (loss rel, gradient rel-to-max, ypos mask): the 2-tap leaves out the fixture's xpos (U(+-1e-8)), which
@@ -258,7 +258,7 @@ def _small_network(precision: int):
             flat[key] = (flat[key] + rng.normal(0, 0.3, flat[key].shape)).astype(np.float32)
     from jaxshift.tree import unflatten
 
-    sd = model.to_original_state_dict(SMALL, unflatten(flat), state)
+    sd = state_dict.to_original_state_dict(SMALL, unflatten(flat), state)
     for key in sd:
         if key.endswith("running_var"):
             sd[key] = rng.uniform(0.5, 2.0, sd[key].shape).astype(np.float32)
@@ -271,7 +271,7 @@ def _small_network(precision: int):
 
 def test_jaxshift_and_torch_agree_in_eval_on_the_same_weights() -> None:
     sd, x, _ = _small_network(32)
-    config, params, state = model.from_original_state_dict(sd)
+    config, params, state = state_dict.from_original_state_dict(sd)
     expected = np.asarray(jax.jit(lambda p, s, x: model.apply(config, p, s, x, train=False)[0])(params, state, x))
     for kind in ts.TEMPORAL_SHIFTS:
         net = ts.from_state_dict(sd, temporal_shift=kind).eval()
@@ -288,7 +288,7 @@ def test_jaxshift_and_torch_agree_in_training_float64() -> None:
 
     sd, x, labels = _small_network(64)
     with jax.enable_x64(True):
-        config, params, state = model.from_original_state_dict(sd)
+        config, params, state = state_dict.from_original_state_dict(sd)
 
         def loss_fn(params):
             logits, new_state = model.apply(config, params, state, jnp.asarray(x), train=True)
