@@ -117,10 +117,9 @@ def _observed_finite(joints: np.ndarray, mask: np.ndarray) -> bool:
     """joints: (T, M, V, C), mask: (T, M, V) -> every observed joint has finite coordinates."""
     # A sum of the coordinates is finite only if each is (a reduction over the short last axis
     # would cost more than the check); an overflowing sum of finite ones is looked at exactly.
-    total = joints[..., 0].astype(np.float64)
-    for channel in range(1, joints.shape[-1]):
-        total += joints[..., channel]
-    if _all(np.isfinite(total) >= mask):
+    channels = joints.shape[-1]
+    total = joints.reshape(-1, channels) @ np.ones(channels, dtype=joints.dtype)
+    if _all(np.isfinite(total) >= mask.reshape(-1)):
         return True
     return not _any(mask & ~np.isfinite(joints).all(axis=-1))
 
@@ -357,6 +356,9 @@ def _spine(person: np.ndarray, neck: int, pelvis: int, where: str, axis: str) ->
     return spine / length[:, None], length
 
 
+_NEXT, _AFTER_NEXT = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
 def _axes(person: np.ndarray, body: BodyFrameJoints, where: str) -> np.ndarray:
     """:func:`body_axes` of person 0's joints (T, V, 3) float64, ``body`` indexing into V."""
     z, _ = _spine(person, body.neck, body.pelvis, where, "body z axis")
@@ -371,14 +373,9 @@ def _axes(person: np.ndarray, body: BodyFrameJoints, where: str) -> np.ndarray:
             "so the body x axis is undefined"
         )
     x = x / x_length[:, None]
-    axes = np.empty(x.shape[:1] + (3, 3))
-    axes[:, 0] = x
-    # y = z cross x, written out as np.cross computes it (same products and differences).
-    axes[:, 1, 0] = z[:, 1] * x[:, 2] - z[:, 2] * x[:, 1]
-    axes[:, 1, 1] = z[:, 2] * x[:, 0] - z[:, 0] * x[:, 2]
-    axes[:, 1, 2] = z[:, 0] * x[:, 1] - z[:, 1] * x[:, 0]
-    axes[:, 2] = z
-    return axes
+    # y = z cross x with np.cross's products and differences: y_c = z_(c+1) x_(c+2) - z_(c+2) x_(c+1).
+    y = z[:, _NEXT] * x[:, _AFTER_NEXT] - z[:, _AFTER_NEXT] * x[:, _NEXT]
+    return np.concatenate((x, y, z), axis=1).reshape(-1, 3, 3)
 
 
 def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") -> np.ndarray:
@@ -397,14 +394,15 @@ def body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequence") ->
 def _rotate(
     rotation: np.ndarray, points: np.ndarray, centre: np.ndarray, scale: np.ndarray | None = None
 ) -> np.ndarray:
-    """rotation: (T or 1, D, D), points: (T, M, V, D) float64, centre: (T or 1, D), scale: (T or 1,)
+    """rotation: (T or 1, D, D), points: (T, M, V, D) float32 or float64, centre: (T or 1, D), scale: (T or 1,)
     -> float32 (T, M, V, D): ``rotation @ (point - centre)`` of every point with its frame's values,
     divided by ``scale``. Equals ``np.einsum("tij,tmvj->tmvi", rotation, points - centre)`` (then
     ``/ scale``) bit for bit: the terms are summed in the order einsum's kernel sums them (first, last,
     then the middle one for D = 3), onto a zero (so a sum of zeros is +0, never -0)."""
     frames, size = points.shape[0], points.shape[-1]
     # Coordinate-major (D, T, M * V) keeps every inner loop as long as a frame's points.
-    coordinates = points.reshape(frames, -1, size).transpose(2, 0, 1) - centre.T[:, :, None]
+    coordinates = points.reshape(frames, -1, size).transpose(2, 0, 1).astype(np.float64, order="C")
+    coordinates -= centre.T[:, :, None]
     matrix = rotation.transpose(1, 2, 0)[..., None]  # (D rows, D columns, T or 1, 1)
     order = (0, 2, 1) if size == 3 else tuple(range(size))
     local = matrix[:, order[0]] * coordinates[order[0]]
@@ -433,16 +431,15 @@ def _body_frame_arrays(
 ) -> np.ndarray:
     """:func:`to_body_frame` on 3D joints (T, M, V, 3) -> float32 (T, M, V, 3); ``body`` and ``origin``
     index into V (any subset of a layout's joints that holds them)."""
-    wide = joints.astype(np.float64)
     if reference == "per_frame":
-        frames = wide
+        frames = joints
     elif reference == "first_frame":
-        frames = wide[:1]
+        frames = joints[:1]
     else:
         raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
-    rotation = _axes(frames[:, 0], body, where)
+    rotation = _axes(frames[:, 0].astype(np.float64), body, where)
     centre = _origin_centre(frames, origin, origin_name, where)
-    return _rotate(rotation, wide, centre)
+    return _rotate(rotation, joints, centre)
 
 
 def to_body_frame(
@@ -508,7 +505,7 @@ def _image_body_frame_arrays(
     frames = joints if reference == "per_frame" else joints[:1]
     rotation, length = _image_axes(frames[:, 0], neck, pelvis, where)
     centre = _origin_centre(frames[..., :2], origin, origin_name, where)
-    local = _rotate(rotation, joints[..., :2].astype(np.float64), centre, length)
+    local = _rotate(rotation, joints[..., :2], centre, length)
     result = np.empty(joints.shape, dtype=np.float32)
     result[..., :2] = local
     result[..., 2:] = joints[..., 2:]
@@ -847,10 +844,10 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
             reason=f"fewer than {config.min_complete_frames} {'usable' if config.partial else 'complete'} frames",
         )
     columns, size, roles = plan.columns, plan.size, plan.roles
-    kept = np.flatnonzero(usable)
+    kept = slice(None) if count == sequence.num_frames else np.flatnonzero(usable)
     joints, mask, frame_time = _resample_arrays(
-        sequence.joints[kept][:, :, columns], sequence.mask[kept][:, :, columns], sequence.frame_time[kept],
-        config.num_frames, config.resample_over, where,
+        np.take(sequence.joints[kept], columns, axis=2), np.take(sequence.mask[kept], columns, axis=2),
+        sequence.frame_time[kept], config.num_frames, config.resample_over, where,
     )
     if config.normalize == "body_frame":
         origin, origin_name = roles["origin"], layout.joint_names[columns[roles["origin"]]]
@@ -868,7 +865,8 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         joints, mask, frame_time = normalized.joints, normalized.mask, normalized.frame_time
         columns = plan.group
         joints, mask = joints[:, :, columns], mask[:, :, columns]
-    joints, mask = joints[:, :, :size], mask[:, :, :size]
+    if joints.shape[2] != size:
+        joints, mask = np.ascontiguousarray(joints[:, :, :size]), np.ascontiguousarray(mask[:, :, :size])
     carried = None
     if filled is not None:
         carried = _carry_filled(filled[kept][:, :, columns[:size]], frame_time_of=sequence.frame_time[kept],
