@@ -107,7 +107,7 @@ class Measurement:
     case: str
     # "train" (SGD step), "eval" (forward), "ensemble" (3-network decision), "ensemble-serial" and
     # "ensemble-one-core" (its programs one after another; unpinned / on one pinned core) or
-    # "ensemble-plain" (the one-jit baseline)
+    # "ensemble-plain" (the one-jit baseline) or "stream" (the live recogniser, frame to decision)
     mode: str
     num_joints: int
     num_persons: int
@@ -473,7 +473,9 @@ def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], en
         "",
         "train = the trainer's jitted SGD step (forward, loss, gradient, update); eval = jitted forward; "
         "ensemble = body V15 + left V12 + right V12 live decision at batch 1, T=32 (EnsembleDecider; "
-        "ensemble-plain: one jit with parameters as arguments, one device; compile s = build time). GFLOP/s counts the model's "
+        "ensemble-plain: one jit with parameters as arguments, one device; compile s = build time); stream = the live "
+        "recogniser from one wholebody frame in to the decision out, the preprocessing of the three joint groups "
+        "included (p99 below the table). GFLOP/s counts the model's "
         "conv/linear MACs (train 3x forward). A ratio to PyTorch is measured side by side, in the same run: "
         "--against torch. load = 1-min load average before/after; steal = the share of the "
         "machine's CPU time the hypervisor gave to other guests during the measurement (a busy host slows "
@@ -494,6 +496,9 @@ def write_report(measurements: Sequence[Measurement], peaks: Sequence[float], en
             f"{_steal_text(m)} |"
         )
     lines += ensemble_bound_lines(measurements)
+    lines += [f"Live recogniser (stream): frame to decision median {m.median_ms_per_batch:.2f} ms, p99 "
+              f"{m.extra['p99_ms']:.2f} ms, of which preprocessing {m.extra['preprocess_median_ms']:.2f} ms (median), "
+              f"over {m.repeats} frames." for m in measurements if m.mode == "stream"]
     md_path = out / "benchmark.md"
     md_path.write_text("\n".join(lines) + "\n")
     return json_path, md_path
@@ -536,6 +541,55 @@ def _print(m: Measurement, peak: float) -> None:
           flush=True)
 
 
+STREAM_CASE = Case("stream body+left+right", 15 + 12 + 12, 1, 32, 18)
+
+
+def stream_frames(seed: int = 0) -> list:
+    """A live pose stream for the recogniser: one synthetic HRC take (STOP, camera frame, every joint
+    seen, so that the three-network path runs), as :class:`jaxshift.stream.Frame` objects."""
+    from data_tools.synthetic import SynthConfig, recordings
+    from jaxshift.config import build
+    from jaxshift.stream import frames_from_sequence
+
+    config = build(SynthConfig, {"world": "hrc", "seed": seed, "subjects": 1, "left_handed": [], "repetitions": 1,
+                                 "classes": ["STOP"],
+                                 "camera": {"fps": 15.0, "duration": [4.0, 4.0]}})
+    recording = next(iter(recordings(config)))
+    joints = recording.joints_true[:, None].astype(np.float32)
+    mask = np.ones(joints.shape[:3], bool)
+    return list(frames_from_sequence(joints, mask, recording.sequence.frame_time))
+
+
+def measure_stream(repeats: int, seed: int = 0) -> Measurement:
+    """Frame-to-decision latency of the live recogniser (:class:`jaxshift.stream.Recogniser`) with the
+    ensemble's three networks at T=32, batch 1: one frame in, the window's preprocessing (the build's
+    steps per joint group), the networks and Algorithm 1 out (:func:`jaxshift.stream.measure_latency`)."""
+    from jaxshift.config import build
+    from jaxshift.stream import RecognitionConfig, Recogniser, measure_latency
+
+    class_names = tuple(f"class{index}" for index in range(STREAM_CASE.num_classes - 1)) + ("REST",)
+    groups = {"body": "body", "left": "left_hand", "right": "right_hand"}
+    networks = {groups[name]: realtime.Network(network.config, network.params, network.state, class_names, groups[name])
+                for name, network in _ensemble_networks(seed).items()}
+    config = build(RecognitionConfig, {
+        "networks": {group: f"{group}.ckpt" for group in networks}, "preprocess": {"num_frames": STREAM_CASE.frames},
+        "window": {"frames": STREAM_CASE.frames}, "combine": "body_left_right", "body_left_right": {}})
+    before = _host()
+    start = time.perf_counter()
+    recogniser = Recogniser(config, networks=networks, idle_helper_threads=True)  # as a live process is advised
+    build_s = time.perf_counter() - start
+    result = measure_latency(recogniser, stream_frames(seed), repeats)
+    case = STREAM_CASE
+    return Measurement(
+        case=case.name, mode="stream", num_joints=case.num_joints, num_persons=case.num_persons, frames=case.frames,
+        batch_size=1, compile_s=build_s, median_ms_per_batch=result["median_ms"], best_ms_per_batch=result["min_ms"],
+        cpu_ms_per_batch=float("nan"),  # measure_latency times wall clock only
+        repeats=result["count"], gflop_per_batch=2e-9 * ENSEMBLE_MACS, peak_rss_mib=_peak_rss_mib(),
+        load_before=before.load, load_after=_load(), steal_percent=steal_percent(before.jiffies, cpu_jiffies()),
+        extra={"variant": "Recogniser (frame in, preprocessing included, decision out)", **result},
+    )
+
+
 def _ensemble_in_child(repeats: int, devices: int) -> list[Measurement]:
     """The ensemble measurements from a child process with ``devices`` CPU devices."""
     flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", os.environ.get("XLA_FLAGS", ""))
@@ -551,7 +605,7 @@ def _ensemble_in_child(repeats: int, devices: int) -> list[Measurement]:
 def main_ensemble_child(args: argparse.Namespace, repeats: int) -> int:
     """The child of :func:`_ensemble_in_child`: measure the decider and its baseline, write them as JSON."""
     calls = max(repeats * 10, 20)
-    ensemble = [*measure_ensemble(calls), measure_ensemble_plain(calls)]
+    ensemble = [*measure_ensemble(calls), measure_ensemble_plain(calls), measure_stream(calls)]
     for measurement in ensemble:
         measurement.extra["devices"] = [str(device) for device in jax.devices()]
     args.ensemble_child.write_text(json.dumps([asdict(m) for m in ensemble]))

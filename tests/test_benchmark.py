@@ -244,3 +244,21 @@ def test_side_by_side_workers_end_to_end() -> None:
     assert facts["threads"] == 1 and len(facts["cpus"]) == 1
     assert all(len(peaks) == 2 for peaks in facts["matmul_peak_gflops"].values())
     assert "jaxshift =" in lines[1] and "torch-4tap" in lines[1]
+
+
+def test_the_stream_mode_replays_a_complete_wholebody_take_and_reports_its_tail(tmp_path) -> None:
+    frames = benchmark.stream_frames(0)
+    times = [frame.timestamp for frame in frames]
+    # More frames than the recogniser's window, increasing time, every joint seen (the three-network path).
+    assert len(frames) > benchmark.STREAM_CASE.frames and all(b > a for a, b in zip(times, times[1:]))
+    assert all(frame.joints.shape == (39, 3) and frame.confidence.min() == 1.0 for frame in frames)
+    case = benchmark.STREAM_CASE
+    m = benchmark.Measurement(
+        case=case.name, mode="stream", num_joints=case.num_joints, num_persons=1, frames=case.frames, batch_size=1,
+        compile_s=3.0, median_ms_per_batch=4.5, best_ms_per_batch=3.9, cpu_ms_per_batch=float("nan"), repeats=200,
+        gflop_per_batch=0.5, peak_rss_mib=900.0, load_before=[0.1], load_after=[0.2],
+        extra={"p99_ms": 7.25, "preprocess_median_ms": 1.125},
+    )
+    _, md_path = benchmark.write_report([m], [100.0], benchmark.environment(), tmp_path)
+    assert ("frame to decision median 4.50 ms, p99 7.25 ms, of which preprocessing 1.12 ms (median), over 200 "
+            "frames") in md_path.read_text()
