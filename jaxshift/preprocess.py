@@ -29,6 +29,7 @@ their arrays.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -262,9 +263,9 @@ def _resample_arrays(
     count = joints.shape[0]
     if count == 0:
         raise PreprocessError(f"{where}: cannot resample an empty sequence")
-    times = frame_time.astype(np.float64)
+    times = np.asarray(frame_time, dtype=np.float64)
     # Strictly increasing between finite ends means finite throughout; only a failure looks closer.
-    if over == "time" and not (np.isfinite(times[0]) and np.isfinite(times[-1]) and _all(times[1:] > times[:-1])):
+    if over == "time" and not (math.isfinite(times[0]) and math.isfinite(times[-1]) and _all(times[1:] > times[:-1])):
         bad_frames = ~np.isfinite(times)
         bad_frames[1:] |= ~(times[1:] - times[:-1] > 0)
         if bad_frames.any():
@@ -290,7 +291,8 @@ def _resample_arrays(
     # gives just that (np.searchsorted(positions, ...) - 1 clipped to 0..count - 2).
     left = np.searchsorted(positions[1:-1], targets, side="right")
     right = left + 1
-    weight = (targets - positions[left]) / (positions[right] - positions[left])
+    at_left = positions[left]
+    weight = (targets - at_left) / (positions[right] - at_left)
     weight = np.minimum(np.maximum(weight, 0.0), 1.0)
     # At w = 0 (w = 1) the output is the frame before (after) alone, observed as it is: both
     # neighbours become that frame, and (1 - w) a + w a is then a exactly (signed zeros included).
@@ -314,7 +316,8 @@ def _linspace(start: float, stop: float, num: int) -> np.ndarray:
     """``np.linspace(start, stop, num)`` for float64 scalars, with its arithmetic (so the same values)
     but without its argument handling, which costs more than the arithmetic on a few frames."""
     y = np.arange(num, dtype=np.float64)
-    delta = np.float64(stop) - np.float64(start)
+    start, stop = float(start), float(stop)  # Python floats are IEEE doubles: the same arithmetic, cheaper
+    delta = stop - start
     div = num - 1
     if div > 0:
         step = delta / div
