@@ -188,3 +188,48 @@ def test_the_comparison_sees_a_one_ulp_change() -> None:
     with pytest.raises(AssertionError):
         _assert_same_sequence(dataclasses.replace(sequence, joints=joints), sequence)
     assert not _same_bits(np.array([-0.0], np.float32), np.array([0.0], np.float32))
+
+
+def _time_both(frames: int = 40, rounds: int = 12, calls: int = 50) -> None:
+    """Interleaved timing (reference, library, reference, ...) in one process of one live frame's
+    preprocessing: three groups of a ``frames``-frame whole-body window, T=32. Prints per-frame medians
+    of wall and CPU time and the load average. Not a test: ``python tests/test_preprocess_equivalence.py``."""
+    import os
+    import time
+
+    rng = np.random.default_rng(0)
+    layout = get_layout("wholebody")
+    joints = rng.normal(size=(frames, 1, layout.num_joints, 3))
+    body = layout.body_frame
+    assert body is not None
+    for joint, place in ((body.neck, [0, 0, 1.5]), (body.pelvis, [0, 0, 1.0]),
+                         (body.right_shoulder, [-0.2, 0, 1.5]), (body.left_shoulder, [0.2, 0, 1.5])):
+        joints[:, 0, joint] = place
+    joints += rng.normal(scale=0.01, size=joints.shape)
+    window = make_sequence("window", joints, None, np.arange(frames) / 30.0)
+    config = library.PreprocessConfig(num_frames=32)
+    groups = ("body", "left_hand", "right_hand")
+    modules = {"reference": reference, "library": library}
+    wall: dict[str, list[float]] = {name: [] for name in modules}
+    cpu: dict[str, list[float]] = {name: [] for name in modules}
+    for module in modules.values():
+        for group in groups:
+            module.preprocess(window, layout, group, config)
+    print(f"load average before: {os.getloadavg()}")
+    for _ in range(rounds):
+        for name, module in modules.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            for _ in range(calls):
+                for group in groups:
+                    module.preprocess(window, layout, group, config)
+            wall[name].append((time.perf_counter() - start) / calls * 1e3)
+            cpu[name].append((time.process_time() - start_cpu) / calls * 1e3)
+    print(f"load average after: {os.getloadavg()}")
+    for name in modules:
+        print(f"{name}: per frame (3 groups) wall median {np.median(wall[name]):.2f} ms "
+              f"(min {np.min(wall[name]):.2f}), CPU median {np.median(cpu[name]):.2f} ms")
+    print(f"speed-up (median wall): {np.median(wall['reference']) / np.median(wall['library']):.2f}")
+
+
+if __name__ == "__main__":
+    _time_both(int(sys.argv[1]) if len(sys.argv) > 1 else 40)
