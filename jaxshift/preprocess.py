@@ -422,18 +422,20 @@ def _rotate(
 def _origin_centre(frames: np.ndarray, origin: int, origin_name: str, where: str) -> np.ndarray:
     """frames: (T, M, V, C) -> person 0's ``origin`` joint (T, min(C, 3)) float64, which must be observed."""
     centre = frames[:, 0, origin, :3].astype(np.float64)
-    finite = np.logical_and.reduce(np.isfinite(centre), axis=-1)
-    if not _all(finite):
+    if not _all(np.isfinite(centre)):
+        finite = np.isfinite(centre).all(axis=-1)
         frame = int(np.flatnonzero(~finite)[0])
         raise PreprocessError(f"{where}: frame {frame}: origin joint '{origin_name}' is missing")
     return centre
 
 
 def _body_frame_arrays(
-    joints: np.ndarray, body: BodyFrameJoints, origin: int, origin_name: str, reference: str, where: str
+    joints: np.ndarray, body: BodyFrameJoints, origin: int, origin_name: str, reference: str, where: str,
+    keep: int | None = None,
 ) -> np.ndarray:
-    """:func:`to_body_frame` on 3D joints (T, M, V, 3) -> float32 (T, M, V, 3); ``body`` and ``origin``
-    index into V (any subset of a layout's joints that holds them)."""
+    """:func:`to_body_frame` on 3D joints (T, M, V, 3) -> float32 (T, M, keep or V, 3): ``body`` and
+    ``origin`` index into V (any subset of a layout's joints that holds them); only the first ``keep``
+    joints are transformed and returned."""
     if reference == "per_frame":
         frames = joints
     elif reference == "first_frame":
@@ -442,7 +444,7 @@ def _body_frame_arrays(
         raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
     rotation = _axes(frames[:, 0].astype(np.float64), body, where)
     centre = _origin_centre(frames, origin, origin_name, where)
-    return _rotate(rotation, joints, centre)
+    return _rotate(rotation, joints[:, :, :keep], centre)
 
 
 def to_body_frame(
@@ -499,15 +501,18 @@ def image_body_axes(joints: np.ndarray, layout: Layout, *, where: str = "sequenc
 
 
 def _image_body_frame_arrays(
-    joints: np.ndarray, neck: int, pelvis: int, origin: int, origin_name: str, reference: str, where: str
+    joints: np.ndarray, neck: int, pelvis: int, origin: int, origin_name: str, reference: str, where: str,
+    keep: int | None = None,
 ) -> np.ndarray:
-    """:func:`to_image_body_frame` on joints (T, M, V, C >= 2) -> float32 (T, M, V, C); the indices
-    point into V (any subset of a layout's joints that holds them)."""
+    """:func:`to_image_body_frame` on joints (T, M, V, C >= 2) -> float32 (T, M, keep or V, C); the
+    indices point into V (any subset of a layout's joints that holds them); only the first ``keep``
+    joints are transformed and returned."""
     if reference not in ("per_frame", "first_frame"):
         raise PreprocessError(f"{where}: reference must be 'per_frame' or 'first_frame', got {reference!r}")
     frames = joints if reference == "per_frame" else joints[:1]
     rotation, length = _image_axes(frames[:, 0], neck, pelvis, where)
     centre = _origin_centre(frames[..., :2], origin, origin_name, where)
+    joints = joints[:, :, :keep]
     local = _rotate(rotation, joints[..., :2], centre, length)
     result = np.empty(joints.shape, dtype=np.float32)
     result[..., :2] = local
@@ -856,10 +861,10 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         origin, origin_name = roles["origin"], layout.joint_names[columns[roles["origin"]]]
         if sequence.channels == "xyz":
             body = BodyFrameJoints(roles["neck"], roles["pelvis"], roles["left_shoulder"], roles["right_shoulder"])
-            joints = _body_frame_arrays(joints, body, origin, origin_name, config.reference, where)
+            joints = _body_frame_arrays(joints, body, origin, origin_name, config.reference, where, keep=size)
         else:
             joints = _image_body_frame_arrays(
-                joints, roles["neck"], roles["pelvis"], origin, origin_name, config.reference, where
+                joints, roles["neck"], roles["pelvis"], origin, origin_name, config.reference, where, keep=size
             )
     elif config.normalize == "ntu":
         normalized = ntu_pre_normalize(
@@ -869,7 +874,9 @@ def preprocess(sequence: Sequence, layout: Layout, group: str, config: Preproces
         columns = plan.group
         joints, mask = joints[:, :, columns], mask[:, :, columns]
     if joints.shape[2] != size:
-        joints, mask = np.ascontiguousarray(joints[:, :, :size]), np.ascontiguousarray(mask[:, :, :size])
+        joints = np.ascontiguousarray(joints[:, :, :size])
+    if mask.shape[2] != size:
+        mask = np.ascontiguousarray(mask[:, :, :size])
     carried = None
     if filled is not None:
         carried = _carry_filled(filled[kept][:, :, columns[:size]], frame_time_of=sequence.frame_time[kept],
