@@ -70,6 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.side_by_side import machine_ticks
 from jaxshift import cost, inference, model, optim, realtime, train, tuning
 from jaxshift.augment import AugmentConfig
 
@@ -144,15 +145,8 @@ def _load() -> list[float]:
 def cpu_jiffies(stat: Path = Path("/proc/stat")) -> tuple[int, int] | None:
     """(steal, total) clock ticks of all CPUs since boot from the ``cpu`` line of ``/proc/stat``, or None
     where there is no such file (not Linux) or it has no steal column."""
-    try:
-        fields = stat.read_text().splitlines()[0].split()
-    except (OSError, IndexError):
-        return None
-    if len(fields) < 9 or fields[0] != "cpu":
-        return None
-    # user nice system idle iowait irq softirq steal [guest guest_nice]: guest time is already in user.
-    ticks = [int(value) for value in fields[1:9]]
-    return ticks[7], sum(ticks)
+    ticks = machine_ticks(stat)
+    return None if ticks is None else (ticks.steal, ticks.total)
 
 
 def steal_percent(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
