@@ -741,11 +741,12 @@ class _Plan:
     partial_needed: np.ndarray
 
 
-def _make_plan(layout: Layout, group: str, normalize: str, channels: str) -> _Plan:
+def _make_plan(layout: Layout, group: str, normalize: str, channels: str, partial: bool) -> _Plan:
     indices = list(group_indices(layout, group))
-    needed = reference_joints(layout, normalize, channels)
-    partial_needed = list(reference_joints(layout, normalize))
-    if normalize == "body_frame":
+    # Each rule asks what its step asks (partial_frames does not pass the channels).
+    needed = () if partial else reference_joints(layout, normalize, channels)
+    partial_needed = list(reference_joints(layout, normalize)) if partial else []
+    if partial and normalize == "body_frame":
         partial_needed.append(group_origin(layout, group))
     size = len(indices)
     roles: dict[str, int] = {}
@@ -767,17 +768,17 @@ def _make_plan(layout: Layout, group: str, normalize: str, channels: str) -> _Pl
                  as_array(sorted(set(indices) | set(needed))), as_array(partial_needed))
 
 
-# Plans of the (layout, group, normalisation, channels) seen so far: a memo of derived constants,
+# Plans of the (layout, group, normalisation, channels, partial) seen so far: a memo of derived constants,
 # checked against the layout object itself, so it never changes a result.
-_PLANS: dict[tuple[int, str, str, str], tuple[Layout, _Plan]] = {}
+_PLANS: dict[tuple[int, str, str, str, bool], tuple[Layout, _Plan]] = {}
 
 
-def _plan(layout: Layout, group: str, normalize: str, channels: str) -> _Plan:
-    key = (id(layout), group, normalize, channels)
+def _plan(layout: Layout, group: str, normalize: str, channels: str, partial: bool) -> _Plan:
+    key = (id(layout), group, normalize, channels, partial)
     known = _PLANS.get(key)
     if known is not None and known[0] is layout:
         return known[1]
-    plan = _make_plan(layout, group, normalize, channels)
+    plan = _make_plan(layout, group, normalize, channels, partial)
     if len(_PLANS) >= 256:
         _PLANS.clear()
     _PLANS[key] = (layout, plan)
@@ -787,7 +788,7 @@ def _plan(layout: Layout, group: str, normalize: str, channels: str) -> _Plan:
 def _usable(sequence: Sequence, layout: Layout, group: str, config: PreprocessConfig) -> tuple[np.ndarray, _Plan]:
     """:func:`usable_frames` (or :func:`partial_frames` with ``config.partial``) and the plan."""
     try:
-        plan = _plan(layout, group, config.normalize, sequence.channels)
+        plan = _plan(layout, group, config.normalize, sequence.channels, config.partial)
     except (KeyError, PreprocessError):
         # The steps themselves raise the error, in their order.
         (partial_frames if config.partial else usable_frames)(sequence, layout, group, config.normalize)

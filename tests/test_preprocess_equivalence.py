@@ -144,11 +144,23 @@ def test_preprocess_matches_the_frozen_copy_on_2d(channels: str, index: int) -> 
     assert kinds["ok"] > 0
 
 
-@pytest.mark.parametrize("over", ["time", "index"])
-def test_preprocess_matches_the_frozen_copy_with_ntu_normalisation(over: str) -> None:
-    config = library.PreprocessConfig(num_frames=32, normalize="ntu", resample_over=over)
+@pytest.mark.parametrize(("over", "partial"), [("time", False), ("index", False), ("time", True)])
+def test_preprocess_matches_the_frozen_copy_with_ntu_normalisation(over: str, partial: bool) -> None:
+    config = library.PreprocessConfig(num_frames=32, normalize="ntu", resample_over=over, partial=partial)
     kinds = _check_preprocess(config, get_layout("ntu"), ["body", "ntu"], "xyz", seed=7)
     assert kinds["ok"] > 0
+
+
+# With partial samples, 2D joints reach the NTU rotation (partial_frames does not refuse them), whose
+# np.cross of 2-vectors numpy deprecates: old and new alike.
+@pytest.mark.filterwarnings("ignore:Arrays of 2-dimensional vectors:DeprecationWarning")
+@pytest.mark.parametrize("partial", [False, True])
+def test_preprocess_matches_the_frozen_copy_where_the_config_does_not_fit(partial: bool) -> None:
+    """2D joints with the (3D) NTU normalisation, an unknown group: the same error, or the same result."""
+    layout = get_layout("ntu")
+    config = library.PreprocessConfig(num_frames=8, normalize="ntu", partial=partial)
+    _check_preprocess(config, layout, ["body"], "xy", seed=5)
+    _check_preprocess(library.PreprocessConfig(num_frames=8, partial=partial), layout, ["no_such_group"], "xyz", seed=6)
 
 
 def test_steps_match_the_frozen_copy() -> None:
