@@ -9,7 +9,7 @@ stream the checkpoint was trained on (``meta["stream"]``). Writes to ``--out`` (
 
 - ``scores.npz``: the scores file :mod:`experiments.fusion_search` reads (``scores: FILE`` sources),
   and ``scores.csv``, one row per sample;
-- ``metrics.json``: top-1/top-5, mean class accuracy, per-class precision/recall/F1, confusion;
+- ``metrics.json``: top-1/top-3/top-5 (``jaxshift.evaluate.TOPK``), mean class accuracy, per-class precision/recall/F1, confusion;
 - ``per_class.csv`` and ``per_class.md``: per-class support, precision, recall, F1;
 - ``confusion.csv`` and ``confusion.png`` (the PNG with the plots extra; otherwise one line says why).
 
@@ -28,20 +28,18 @@ from jaxshift import plots
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.dataset import DatasetError
 from jaxshift.evaluate import (
+    TOPK,
     Metrics,
     Scores,
     ScoresError,
-    checkpoint_stream,
     compute_metrics,
     per_class_markdown,
     save_scores,
-    score_checkpoint,
     write_metrics_json,
     write_per_class_csv,
     write_scores_csv,
 )
-
-TOPK: tuple[int, ...] = (1, 5)
+from jaxshift.scoring import checkpoint_stream, score_checkpoint
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ so those rows are optimistic; the rows with the configured (thesis) weights are 
 
 ``coverage_fusion`` fuses networks that need not hold the same samples (e.g. body, left hand, right
 hand of partial builds): each network's scores weighted by the share of its joint group seen in the
-sample (``jaxshift.fusion.coverage_cases``), weights from the same grid search; a sample is decided
+sample (``jaxshift.coverage_fusion.coverage_cases``), weights from the same grid search; a sample is decided
 when any network saw part of its group.
 
 ``ensembles`` (e.g. the 4-stream ensemble of ``experiments/configs/fusion_nw_ucla.yaml``) fuse named
@@ -33,10 +33,11 @@ from typing import Any, Sequence
 import numpy as np
 
 from experiments import thesis
-from jaxshift import fusion, plots
+from jaxshift import coverage_fusion, fusion, hand_rule, plots
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import open_dataset
-from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, score_checkpoint, write_scores_csv
+from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, write_scores_csv
+from jaxshift.scoring import score_checkpoint
 # Table 6.8's rule (Algorithm 1 on body, left hand, right hand): one config with live recognition.
 from jaxshift.stream import HandRule as BodyLeftRightConfig
 
@@ -108,7 +109,7 @@ class CoverageFusionConfig:
             fusion.check_weights(self.weights, len(self.networks), what="coverage_fusion.weights")
 
     def fixed_weights(self) -> tuple[float, ...]:
-        return self.weights if self.weights is not None else fusion.renormalised((1.0 / len(self.networks),) * len(self.networks))
+        return self.weights if self.weights is not None else hand_rule.renormalised((1.0 / len(self.networks),) * len(self.networks))
 
 
 @dataclass(frozen=True)
@@ -201,14 +202,14 @@ def load_network_scores(config: FusionSearchConfig, *, base: Path = Path("."), s
 
 
 def dataset_coverage(path: Path, split: str | None, subset: str | None) -> dict[str, float]:
-    """Sample id -> :func:`jaxshift.fusion.sample_coverage` for the samples of a group dataset
+    """Sample id -> :func:`jaxshift.coverage_fusion.sample_coverage` for the samples of a group dataset
     (those that ``split`` assigns to ``subset``; all with split None)."""
     with open_dataset(path) as dataset:
         indices = range(len(dataset)) if split is None else dataset.split_indices(split, subset)
         coverage = {}
         for index in indices:
             sample = dataset.sequence(int(index))
-            coverage[sample.sample_id] = fusion.sample_coverage(sample.mask, sample.filled)
+            coverage[sample.sample_id] = coverage_fusion.sample_coverage(sample.mask, sample.filled)
     return coverage
 
 
@@ -225,20 +226,20 @@ def coverage_section(scores: dict[str, Scores], coverage: dict[str, dict[str, fl
     """Coverage-weighted fusion on the union of its networks' samples: the fixed and the searched
     weighting, with how many samples got a decision."""
     spec, k = config.coverage_fusion, config.report_k
-    cases = fusion.coverage_cases([scores[n] for n in spec.networks], [coverage[n] for n in spec.networks])
+    cases = coverage_fusion.coverage_cases([scores[n] for n in spec.networks], [coverage[n] for n in spec.networks])
     decided = int(cases.decided.sum())
     where = f"samples any of {list(spec.networks)} saw ({decided})"
     weights = spec.fixed_weights()
-    fused["coverage fusion"] = fusion.coverage_fuse(cases, weights)
+    fused["coverage fusion"] = coverage_fusion.coverage_fuse(cases, weights)
     rows = [_row("coverage fusion", fused["coverage fusion"], k, weights=_weights_label(spec.networks, weights),
                  samples=where)]
     section: dict[str, Any] = {"networks": list(spec.networks), "num_samples": len(cases), "decided": decided,
                                "rows": rows}
     if config.search.enabled and decided:
         started = time.perf_counter()
-        result = fusion.coverage_search(cases, step=config.search.step, secondary_k=config.search.secondary_k)
-        best = fusion.renormalised(result.best_weights)
-        fused["coverage fusion (searched)"] = fusion.coverage_fuse(cases, best, name="coverage fusion (searched)")
+        result = coverage_fusion.coverage_search(cases, step=config.search.step, secondary_k=config.search.secondary_k)
+        best = hand_rule.renormalised(result.best_weights)
+        fused["coverage fusion (searched)"] = coverage_fusion.coverage_fuse(cases, best, name="coverage fusion (searched)")
         rows.append(_row("coverage fusion", fused["coverage fusion (searched)"], k,
                          weights=_weights_label(spec.networks, best), samples=where, tuned=True))
         section["search"] = result.to_dict() | {"seconds": time.perf_counter() - started}
@@ -301,7 +302,7 @@ def ensemble_section(name: str, spec: EnsembleConfig, scores: dict[str, Scores],
         stacked = np.stack([s.scores for s in source])
         result, warm = _timed_search(spec.networks, stacked, source[0].labels, config.search)
         label = f"{name} (searched)"
-        fused[label] = fusion.fuse(aligned, fusion.renormalised(result.best_weights), name=label)
+        fused[label] = fusion.fuse(aligned, hand_rule.renormalised(result.best_weights), name=label)
         searched_on = f"{config.search_split}/{config.search_subset}" if held_out else f"{config.split}/{config.subset}"
         rows.append(_row(label, fused[label], k, weights=_weights_label(spec.networks, result.best_weights),
                          samples=where, tuned=not held_out) | {"weights_from": f"{searched_on} ({len(source[0])})"})
@@ -349,7 +350,7 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
         if config.search.enabled and len(body):
             stacked = np.stack([body.scores, hands.scores])
             result, warm = _timed_search(names, stacked, body.labels, config.search)
-            searched = fusion.fuse([body, hands], fusion.renormalised(result.best_weights), name="body+hands (searched)")
+            searched = fusion.fuse([body, hands], hand_rule.renormalised(result.best_weights), name="body+hands (searched)")
             fused["body+hands (searched)"] = searched
             rows.append(_row("body+hands", searched, k, weights=_weights_label(names, result.best_weights),
                              samples=where, tuned=True))
@@ -359,12 +360,12 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
 
     if config.body_left_right is not None:
         spec = config.body_left_right
-        cases = fusion.hand_rule_cases(
+        cases = hand_rule.hand_rule_cases(
             scores[spec.body], scores[spec.left], scores[spec.right],
             rest_class=spec.rest_class, no_hand_valid=spec.no_hand_valid,
         )
         where = f"body valid and a hand valid ({len(cases)})" if spec.no_hand_valid == "exclude" else f"body valid ({len(cases)})"
-        fixed = fusion.hand_rule_fuse(cases, spec.weights)
+        fixed = hand_rule.hand_rule_fuse(cases, spec.weights)
         fused["body+left+right"] = fixed
         weights_label = {name: list(values) for name, values in spec.weights.to_dict().items()}
         section = {
@@ -380,9 +381,9 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
         }
         if config.search.enabled and len(cases):
             started = time.perf_counter()
-            best, results = fusion.hand_rule_search(cases, step=config.search.step, secondary_k=config.search.secondary_k)
+            best, results = hand_rule.hand_rule_search(cases, step=config.search.step, secondary_k=config.search.secondary_k)
             seconds = time.perf_counter() - started
-            searched = fusion.hand_rule_fuse(cases, best, name="body+left+right (searched)")
+            searched = hand_rule.hand_rule_fuse(cases, best, name="body+left+right (searched)")
             fused["body+left+right (searched)"] = searched
             section["rows"].append(_row("body+left+right", searched, k, weights=best.to_dict(), samples=where, tuned=True))
             section["search"] = {
@@ -393,7 +394,7 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
         if config.body_hands is not None:
             # Figure 6.10b: the rule on the body+hands samples, for a same-samples comparison.
             shared_ids = [s for s in fused["body+hands"].sample_ids if s in set(cases.sample_ids.tolist())]
-            on_body_hands = fusion.hand_rule_fuse(cases.select(shared_ids), spec.weights,
+            on_body_hands = hand_rule.hand_rule_fuse(cases.select(shared_ids), spec.weights,
                                                   name="body+left+right (body+hands set)")
             fused["body+left+right (body+hands set)"] = on_body_hands
             section["rows"].append(
@@ -601,7 +602,7 @@ def recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, ba
         if search is not None and kind == "body_left_right":
             spec["weights"] = search["best_weights"]
         elif search is not None:
-            spec["weights"] = list(fusion.renormalised(tuple(search["best_weights"][n] for n in (spec["body"], spec["hands"]))))
+            spec["weights"] = list(hand_rule.renormalised(tuple(search["best_weights"][n] for n in (spec["body"], spec["hands"]))))
         data[kind] = spec
     return data, "weights searched on the reported samples" if config.search.enabled else "the configured weights"
 

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxshift.evaluate import Scores, score_checkpoint
+from jaxshift.evaluate import Scores
+from jaxshift.scoring import score_checkpoint
 
 SUBSETS: dict[str, tuple[str, ...]] = {
     "fingers_only": ("OK/CONFIRM", "STOP", "POINT"),

@@ -41,10 +41,11 @@ from data_tools.build import BuildConfig, SourceConfig, build_datasets
 from data_tools.corrupt import CorruptConfig, corrupt, summary_path
 from data_tools.splits import SplitConfig, apply_split
 from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, _pct, dataset_coverage
-from jaxshift import fusion
+from jaxshift import coverage_fusion, fusion, hand_rule
 from jaxshift.config import ConfigError, build, load_yaml, merge, parse_overrides, read_yaml, to_dict
 from jaxshift.dataset import META_FIELDS, open_dataset
-from jaxshift.evaluate import Scores, score_checkpoint
+from jaxshift.evaluate import Scores
+from jaxshift.scoring import score_checkpoint
 from jaxshift.files import atomic_write
 from jaxshift.gaps import GapConfig
 from jaxshift.preprocess import PreprocessConfig
@@ -224,7 +225,7 @@ def group_scores(config: PartialConfig, base: Path, name: str, group: str,
                                    name=f"{group}_{stream}") for stream in config.streams]
     if len(per_stream) == 1:
         return per_stream[0].renamed(group)
-    weights = fusion.renormalised((1.0 / len(per_stream),) * len(per_stream))
+    weights = hand_rule.renormalised((1.0 / len(per_stream),) * len(per_stream))
     return fusion.fuse(per_stream, weights, name=group)
 
 
@@ -236,27 +237,27 @@ def decide(config: PartialConfig, base: Path, name: str, scores: dict[str, Score
     if method.fusion == "coverage":
         coverage = [dataset_coverage(dataset_path(config, base, name, group), config.split, config.eval_subset)
                     for group in config.groups]
-        cases = fusion.coverage_cases([scores[group] for group in config.groups], coverage,
+        cases = coverage_fusion.coverage_cases([scores[group] for group in config.groups], coverage,
                                       sample_ids=ids.tolist(), labels=labels)
-        weights = fusion.renormalised((1.0 / len(config.groups),) * len(config.groups))
+        weights = hand_rule.renormalised((1.0 / len(config.groups),) * len(config.groups))
         detail: dict[str, Any] = {"fusion": "coverage", "weights": dict(zip(config.groups, weights))}
         if config.search.enabled and cases.decided.any() and len(config.groups) > 1:
-            result = fusion.coverage_search(cases, step=step, secondary_k=k)
-            weights = fusion.renormalised(result.best_weights)
+            result = coverage_fusion.coverage_search(cases, step=step, secondary_k=k)
+            weights = hand_rule.renormalised(result.best_weights)
             detail |= {"weights": dict(zip(config.groups, weights)), "searched": True}
-        return fusion.coverage_fuse(cases, weights, name=name), detail
+        return coverage_fusion.coverage_fuse(cases, weights, name=name), detail
     if config.combine == "single":
         return scores[config.groups[0]].renamed(name), {"fusion": "single network"}
     rule = config.hand_rule
-    cases = fusion.hand_rule_cases(scores[rule.body], scores[rule.left], scores[rule.right],
+    cases = hand_rule.hand_rule_cases(scores[rule.body], scores[rule.left], scores[rule.right],
                                    rest_class=rule.rest_class, no_hand_valid=rule.no_hand_valid)
     weights = rule.weights
     detail = {"fusion": "algorithm1", "cases": cases.counts(), "excluded": dict(cases.excluded)}
     if config.search.enabled and len(cases):
-        weights, _ = fusion.hand_rule_search(cases, step=step, secondary_k=k)
+        weights, _ = hand_rule.hand_rule_search(cases, step=step, secondary_k=k)
         detail["searched"] = True
     detail["weights"] = weights.to_dict()
-    return fusion.hand_rule_fuse(cases, weights, name=name), detail
+    return hand_rule.hand_rule_fuse(cases, weights, name=name), detail
 
 
 def method_row(name: str, decided: Scores, ids: np.ndarray, kept: set[str]) -> dict[str, Any]:

@@ -37,7 +37,7 @@ import yaml
 
 from experiments import fusion_search, thesis
 from jaxshift.config import ConfigError, build, load_yaml, merge, to_dict
-from jaxshift.evaluate import score_checkpoint
+from jaxshift.scoring import score_checkpoint
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 # The folder that holds the experiments and data_tools packages (the checkout, or site-packages).

@@ -10,7 +10,7 @@ lists their signatures):
   ``PreprocessConfig`` (the steps themselves: ``jaxshift.preprocess.preprocess``);
 - training [train]: ``TrainConfig``, ``load_train_config``, ``fit``; checkpoints [checkpoint]:
   ``load_checkpoint``, ``save_checkpoint``;
-- evaluation and fusion [evaluate, fusion]: ``Scores``, ``score_checkpoint``, ``compute_metrics``,
+- evaluation and fusion [evaluate, scoring, fusion, hand_rule]: ``Scores``, ``score_checkpoint``, ``compute_metrics``,
   ``load_scores``, ``save_scores``, ``fuse``, ``grid_search``, ``hand_rule_fuse``;
 - live recognition [stream, realtime]: ``Frame``, ``RecognitionConfig``, ``Recogniser``,
   ``EnsembleDecider``; opt-in CPU tuning [tuning]: ``configure``.
@@ -41,13 +41,13 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "load_checkpoint": ("checkpoint", "load"),
     "save_checkpoint": ("checkpoint", "save"),
     "Scores": ("evaluate", "Scores"),
-    "score_checkpoint": ("evaluate", "score_checkpoint"),
+    "score_checkpoint": ("scoring", "score_checkpoint"),
     "compute_metrics": ("evaluate", "compute_metrics"),
     "load_scores": ("evaluate", "load_scores"),
     "save_scores": ("evaluate", "save_scores"),
     "fuse": ("fusion", "fuse"),
     "grid_search": ("fusion", "grid_search"),
-    "hand_rule_fuse": ("fusion", "hand_rule_fuse"),
+    "hand_rule_fuse": ("hand_rule", "hand_rule_fuse"),
     "Frame": ("stream", "Frame"),
     "RecognitionConfig": ("stream", "RecognitionConfig"),
     "Recogniser": ("stream", "Recogniser"),

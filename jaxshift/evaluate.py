@@ -12,13 +12,12 @@ with the confusion matrix.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import functools
 import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +25,8 @@ import numpy as np
 
 from jaxshift.files import atomic_write
 
-DEFAULT_TOPK: tuple[int, ...] = (1, 3, 5)
+# The top-k accuracies every report gives (training's validation, scoring, fusion); k > K counts as 1.
+TOPK: tuple[int, ...] = (1, 3, 5)
 
 
 class ScoresError(ValueError):
@@ -231,7 +231,7 @@ def _ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
     return np.divide(numerator, denominator, out=np.full(numerator.shape, np.nan), where=denominator > 0)
 
 
-def compute_metrics(scores: Scores, topk: Sequence[int] = DEFAULT_TOPK) -> Metrics:
+def compute_metrics(scores: Scores, topk: Sequence[int] = TOPK) -> Metrics:
     """Top-k, per-class accuracy and confusion matrix of ``scores`` (any number of samples, even 0)."""
     num_classes = scores.num_classes
     if len(scores) == 0:
@@ -350,136 +350,3 @@ def per_class_markdown(metrics: Metrics) -> list[str]:
         cells = ["–" if np.isnan(value) else f"{100.0 * value:.2f}" for value in values]
         lines.append(f"| {name} | {support} | " + " | ".join(cells) + " |")
     return lines
-
-
-# ----------------------------------------------------------------------------------------------
-# Scoring a trained network
-
-
-@functools.lru_cache(maxsize=None)
-def _softmax_step(model_config: Any) -> Callable:
-    """Jitted ``(params, state, x: (B, M, T, V, C)) -> (B, K)`` softmax scores, one per model config
-    (hashable), so every batch and every dataset of that shape reuses one compiled function."""
-    from jaxshift import inference
-
-    def step(params: Any, state: Any, x: jax.Array) -> jax.Array:
-        logits = inference.apply(model_config, params, state, x)
-        return jax.nn.softmax(logits.astype(jnp.float32), axis=-1)
-
-    return jax.jit(step)
-
-
-def score_arrays(
-    model_config: Any,
-    params: Any,
-    state: Any,
-    x: np.ndarray,
-    labels: np.ndarray,
-    sample_ids: np.ndarray,
-    class_names: Sequence[str],
-    *,
-    batch_size: int = 64,
-    name: str = "",
-) -> Scores:
-    """Softmax scores of ``x: (N, M, T, V, C)`` in eval mode, in batches of ``batch_size`` (the last
-    one zero-padded, so one compiled function serves all batches; padding rows are dropped)."""
-    if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    step = _softmax_step(model_config)
-    num_samples = len(x)
-    rows = []
-    for start in range(0, num_samples, batch_size):
-        batch = x[start:start + batch_size]
-        count = len(batch)
-        if count < batch_size:
-            batch = np.concatenate([batch, np.zeros((batch_size - count,) + batch.shape[1:], batch.dtype)])
-        rows.append(np.asarray(step(params, state, jnp.asarray(batch)))[:count])
-    scores = np.concatenate(rows) if rows else np.zeros((0, len(class_names)), np.float32)
-    return Scores(sample_ids, labels, scores, tuple(class_names), name)
-
-
-def score_checkpoint(
-    checkpoint_path: str | Path,
-    dataset_path: str | Path,
-    *,
-    split: str | None = None,
-    subset: str | None = None,
-    batch_size: int = 64,
-    name: str | None = None,
-    stream: str | None = None,
-) -> Scores:
-    """Scores of a checkpoint on a group dataset: all samples (``split=None``) or the samples that
-    ``splits/<split>`` assigns to ``subset`` (e.g. split="subjects", subset="val").
-
-    The checkpoint's class names (``meta["class_names"]``) and joint layout (``meta["layout"]``),
-    when recorded, must match the dataset's: scores in a different label space would fuse silently
-    into nonsense. The dataset is read in the input stream the checkpoint was trained on
-    (:func:`checkpoint_stream`); ``stream``, when given, states what the caller means to feed and is
-    refused unless it is that stream.
-    """
-    from jaxshift import checkpoint
-    from jaxshift.data import load_subset
-    from jaxshift.dataset import open_dataset
-
-    checkpoint_path, dataset_path = Path(checkpoint_path), Path(dataset_path)
-    if (split is None) != (subset is None):
-        raise ValueError(
-            f"score_checkpoint({checkpoint_path}, {dataset_path}): give both split and subset (e.g. "
-            f"split='subjects', subset='val') or neither (all samples); got split={split!r}, subset={subset!r}"
-        )
-    loaded = checkpoint.load(checkpoint_path)
-    model_config = checkpoint.model_config(loaded)
-    trained_on = checkpoint_stream(loaded.meta)
-    validity = checkpoint_validity_channel(loaded.meta)
-    if stream is not None and stream != trained_on:
-        raise ScoresError(
-            f"{checkpoint_path}: the network was trained on the '{trained_on}' input stream and cannot score "
-            f"'{stream}' input; score it with stream='{trained_on}' (or leave stream unset)"
-        )
-    with open_dataset(dataset_path) as dataset:
-        info = dataset.info
-        _check_checkpoint_matches(loaded.meta, model_config, info, checkpoint_path, dataset_path)
-        if split is None:
-            # The loader selects by split; every sample is the subset "all" of a split made here.
-            everything = dataclasses.replace(dataset, splits={"all": np.full(len(dataset), "all")})
-            arrays = load_subset(everything, "all", "all", trained_on, validity_channel=validity)
-        else:
-            arrays = load_subset(dataset, split, subset, trained_on, validity_channel=validity)
-    return score_arrays(
-        model_config, loaded.params, loaded.state, arrays.x, arrays.labels, arrays.sample_ids, info.class_names,
-        batch_size=batch_size, name=name if name is not None else checkpoint_path.parent.name or checkpoint_path.stem,
-    )
-
-
-def checkpoint_stream(meta: dict) -> str:
-    """The input stream a checkpoint was trained on (``meta["stream"]``). A checkpoint written before
-    streams were recorded has none; every network then trained on joints, so that is its stream."""
-    from jaxshift.skeleton import INPUT_STREAMS
-
-    stream = meta.get("stream", "joint")
-    if stream not in INPUT_STREAMS:
-        raise ScoresError(f"checkpoint meta names input stream {stream!r}; known streams: {', '.join(INPUT_STREAMS)}")
-    return str(stream)
-
-
-def checkpoint_validity_channel(meta: dict) -> bool:
-    """Whether a checkpoint's network was fed the validity mask as a last channel
-    (``data.validity_channel`` of its training config; off for checkpoints that record none)."""
-    return bool(meta.get("train_config", {}).get("data", {}).get("validity_channel", False))
-
-
-def _check_checkpoint_matches(meta: dict, model_config: Any, info: Any, checkpoint_path: Path, dataset_path: Path) -> None:
-    where = f"{checkpoint_path} on {dataset_path}"
-    recorded = meta.get("class_names")
-    if recorded is not None and tuple(recorded) != tuple(info.class_names):
-        raise ScoresError(
-            f"{where}: the checkpoint was trained on classes {list(recorded)[:5]}... ({len(recorded)}), the dataset "
-            f"has {list(info.class_names)[:5]}... ({len(info.class_names)})"
-        )
-    if model_config.num_classes != len(info.class_names):
-        raise ScoresError(
-            f"{where}: the checkpoint has {model_config.num_classes} outputs, the dataset {len(info.class_names)} classes"
-        )
-    layout = meta.get("layout")
-    if layout is not None and layout != info.layout:
-        raise ScoresError(f"{where}: the checkpoint's layout is '{layout}', the dataset's '{info.layout}'")

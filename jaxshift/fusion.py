@@ -1,5 +1,8 @@
-"""Score-level fusion: weighted sums of softmax scores, a weight-simplex grid search, and the
-validity-aware body + left hand + right hand rule of the thesis (Algorithm 1).
+"""Score-level fusion: weighted sums of softmax scores and a weight-simplex grid search.
+
+The validity-aware rules built on these are :mod:`jaxshift.hand_rule` (the thesis's body + left
+hand + right hand rule, Algorithm 1) and :mod:`jaxshift.coverage_fusion` (every network weighted by
+how much of its joint group it saw).
 
 Scores of different networks are aligned by sample id, never by position. Two sets with different
 ids are refused (:func:`align`) unless the caller asks for their common part on purpose
@@ -16,7 +19,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +40,7 @@ class FusionError(ValueError):
 # Alignment
 
 
-def _check_compatible(scores_list: Sequence[Scores]) -> None:
+def check_compatible(scores_list: Sequence[Scores]) -> None:
     if not scores_list:
         raise FusionError("nothing to fuse: no scores given")
     reference = scores_list[0]
@@ -58,7 +61,7 @@ def align(scores_list: Sequence[Scores]) -> list[Scores]:
     Every network must hold exactly the same sample ids, with the same labels; otherwise a
     FusionError says how many ids each network lacks and shows a few.
     """
-    _check_compatible(scores_list)
+    check_compatible(scores_list)
     id_sets = [set(scores.sample_ids.tolist()) for scores in scores_list]
     union = set().union(*id_sets)
     if any(len(ids) != len(union) for ids in id_sets):
@@ -74,24 +77,24 @@ def align(scores_list: Sequence[Scores]) -> list[Scores]:
         )
     order = scores_list[0].sample_ids
     aligned = [scores_list[0]] + [scores.select(order) for scores in scores_list[1:]]
-    _check_labels(aligned)
+    check_labels(aligned)
     return aligned
 
 
 def intersect(scores_list: Sequence[Scores]) -> list[Scores]:
     """The scores restricted to the ids all of them hold, in the first network's order (on purpose:
     the thesis evaluates body+hands on the intersection of the valid body and hands samples)."""
-    _check_compatible(scores_list)
+    check_compatible(scores_list)
     common = set(scores_list[0].sample_ids.tolist())
     for scores in scores_list[1:]:
         common &= set(scores.sample_ids.tolist())
     order = [sample_id for sample_id in scores_list[0].sample_ids if sample_id in common]
     aligned = [scores.select(order) for scores in scores_list]
-    _check_labels(aligned)
+    check_labels(aligned)
     return aligned
 
 
-def _check_labels(aligned: Sequence[Scores]) -> None:
+def check_labels(aligned: Sequence[Scores]) -> None:
     reference = aligned[0]
     for other in aligned[1:]:
         differ = np.flatnonzero(other.labels != reference.labels)
@@ -121,7 +124,7 @@ def check_weights(weights: Sequence[float], count: int, *, what: str = "fusion")
 
 
 @jax.jit
-def _weighted_sum(weights: jax.Array, stacked: jax.Array) -> jax.Array:
+def weighted_sum(weights: jax.Array, stacked: jax.Array) -> jax.Array:
     """weights: (G, n), stacked: (n, N, K) -> (G, N, K).
 
     Written as an explicit left-to-right sum rather than a matmul: every element then goes through
@@ -139,7 +142,7 @@ def fuse(scores_list: Sequence[Scores], weights: Sequence[float], *, name: str |
     aligned = align(scores_list)
     array = check_weights(weights, len(aligned), what=f"fusing {[s.name for s in aligned]}")
     stacked = np.stack([scores.scores for scores in aligned])
-    fused = np.asarray(_weighted_sum(jnp.asarray(array[None]), jnp.asarray(stacked)))[0]
+    fused = np.asarray(weighted_sum(jnp.asarray(array[None]), jnp.asarray(stacked)))[0]
     label = name or "+".join(scores.name for scores in aligned)
     reference = aligned[0]
     return Scores(reference.sample_ids, reference.labels, fused, reference.class_names, label)
@@ -190,7 +193,7 @@ def _fill_compositions(rows: np.ndarray, total: int, count: int) -> None:
 @functools.partial(jax.jit, static_argnames=("secondary_k",))
 def _grid_counts(weights: jax.Array, stacked: jax.Array, labels: jax.Array, secondary_k: int) -> tuple[jax.Array, jax.Array]:
     """weights: (G, n), stacked: (n, N, K), labels: (N,) -> (correct top-1, correct top-k), each (G,)."""
-    ranks = label_ranks(_weighted_sum(weights, stacked), labels)
+    ranks = label_ranks(weighted_sum(weights, stacked), labels)
     return jnp.sum(ranks < 1, axis=-1), jnp.sum(ranks < secondary_k, axis=-1)
 
 
@@ -307,360 +310,3 @@ def grid_search(scores_list: Sequence[Scores], *, step: float = 0.01, secondary_
     aligned = align(scores_list)
     stacked = np.stack([scores.scores for scores in aligned])
     return search_stacked([s.name for s in aligned], stacked, aligned[0].labels, step=step, secondary_k=secondary_k)
-
-
-# ----------------------------------------------------------------------------------------------
-# Algorithm 1: body + left hand + right hand, validity-aware
-
-
-# The networks each case fuses; the weights of a combination are shared by every case that uses it.
-COMBINATIONS: dict[str, tuple[str, ...]] = {
-    "body": ("body",),
-    "body_left": ("body", "left"),
-    "body_right": ("body", "right"),
-    "body_left_right": ("body", "left", "right"),
-}
-
-# Algorithm 1's branches, in pseudocode order, with the networks each one fuses.
-CASES: dict[str, str] = {
-    "both_valid/left_resting": "body_right",  # lines 3-5
-    "both_valid/right_resting": "body_left",  # lines 6-8
-    "both_valid/active": "body_left_right",  # lines 9-11
-    "left_valid/left_resting": "body",  # lines 13-14
-    "left_valid/active": "body_left",  # lines 15-17
-    "right_valid/right_resting": "body",  # lines 19-20
-    "right_valid/active": "body_right",  # lines 21-23
-    "no_hand_valid": "body",  # not in Algorithm 1; only kept with no_hand_valid="body"
-}
-_CASE_NAMES = tuple(CASES)
-_NETWORK_ROW = {"body": 0, "left": 1, "right": 2}
-
-
-@dataclass(frozen=True)
-class HandRuleWeights:
-    """Weights per combination, in (body, left, right) order of the networks the combination uses.
-    Defaults: the thesis's Algorithm 1 values."""
-
-    body_left: tuple[float, float] = (0.6, 0.4)
-    body_right: tuple[float, float] = (0.5, 0.5)
-    body_left_right: tuple[float, float, float] = (0.358, 0.284, 0.358)
-
-    def __post_init__(self) -> None:
-        for combination in ("body_left", "body_right", "body_left_right"):
-            check_weights(getattr(self, combination), len(COMBINATIONS[combination]), what=f"weights.{combination}")
-
-    def to_dict(self) -> dict[str, list[float]]:
-        return {name: list(getattr(self, name)) for name in ("body_left", "body_right", "body_left_right")}
-
-
-@dataclass(frozen=True, eq=False)
-class HandRuleCases:
-    """Samples sorted into Algorithm 1's cases; the weights are applied later (and can be searched).
-
-    sample_ids, labels: (N,); stacked: (3, N, K) scores of body, left, right (zeros where the hand
-    is not valid); left_valid, right_valid: (N,) bool; case: (N,) int index into ``CASES``.
-    excluded: why samples of the body set were left out (case name -> count).
-    """
-
-    sample_ids: np.ndarray
-    labels: np.ndarray
-    stacked: np.ndarray
-    left_valid: np.ndarray
-    right_valid: np.ndarray
-    case: np.ndarray
-    class_names: tuple[str, ...]
-    rest_class: str
-    excluded: dict[str, int]
-
-    def __len__(self) -> int:
-        return len(self.sample_ids)
-
-    def case_names(self) -> np.ndarray:
-        return np.array(_CASE_NAMES, dtype=object)[self.case].astype(str)
-
-    def combination(self) -> np.ndarray:
-        """(N,) int index into COMBINATIONS of the networks fused for each sample."""
-        combination_index = {name: row for row, name in enumerate(COMBINATIONS)}
-        lookup = np.array([combination_index[CASES[name]] for name in _CASE_NAMES], dtype=np.int64)
-        return lookup[self.case]
-
-    def counts(self) -> dict[str, int]:
-        return {name: int(np.sum(self.case == row)) for row, name in enumerate(_CASE_NAMES)}
-
-    def select(self, sample_ids: Sequence[str]) -> "HandRuleCases":
-        """The same cases restricted to ``sample_ids`` (all must be present), in that order."""
-        index = {sample_id: row for row, sample_id in enumerate(self.sample_ids)}
-        missing = [str(s) for s in sample_ids if str(s) not in index]
-        if missing:
-            raise FusionError(f"body+left+right: {len(missing)} requested samples are not in its set: {format_ids(missing)}")
-        rows = np.array([index[str(s)] for s in sample_ids], dtype=np.int64)
-        return HandRuleCases(
-            self.sample_ids[rows], self.labels[rows], self.stacked[:, rows], self.left_valid[rows],
-            self.right_valid[rows], self.case[rows], self.class_names, self.rest_class, dict(self.excluded),
-        )
-
-
-def algorithm1_cases(stacked: np.ndarray, left_valid: np.ndarray, right_valid: np.ndarray, rest: int) -> np.ndarray:
-    """(N,) index into ``CASES`` of each sample, from ``stacked: (3, N, K)`` (body, left, right)
-    scores and the hands' validity (N,): Algorithm 1's branches, one place for batch and live use."""
-    left_valid, right_valid = np.asarray(left_valid, bool), np.asarray(right_valid, bool)
-    num_samples = stacked.shape[1]
-    predicted = np.argmax(stacked, axis=-1) if num_samples else np.zeros((3, 0), np.int64)
-    body_rest, left_rest, right_rest = (predicted[row] == rest for row in range(3))
-    both = left_valid & right_valid
-    only_left = left_valid & ~right_valid
-    only_right = right_valid & ~left_valid
-    case_of = {name: row for row, name in enumerate(_CASE_NAMES)}
-    case = np.full(num_samples, case_of["no_hand_valid"], np.int64)
-    case[both] = case_of["both_valid/active"]
-    case[both & left_rest & ~right_rest] = case_of["both_valid/left_resting"]
-    case[both & ~left_rest & right_rest] = case_of["both_valid/right_resting"]
-    case[only_left] = case_of["left_valid/active"]
-    case[only_left & left_rest & ~body_rest] = case_of["left_valid/left_resting"]
-    case[only_right] = case_of["right_valid/active"]
-    case[only_right & right_rest & ~body_rest] = case_of["right_valid/right_resting"]
-    return case
-
-
-def combination_weights(combination: str, weights: HandRuleWeights) -> tuple[float, ...]:
-    """The weights ``combination`` (a key of ``COMBINATIONS``) applies, in its networks' order."""
-    return (1.0,) if combination == "body" else getattr(weights, combination)
-
-
-def hand_rule_cases(
-    body: Scores,
-    left: Scores,
-    right: Scores,
-    *,
-    rest_class: str = "REST",
-    no_hand_valid: Literal["exclude", "body"] = "exclude",
-) -> HandRuleCases:
-    """Sort the body network's samples into Algorithm 1's cases.
-
-    Validity comes from which score sets hold a sample (each group dataset only contains the samples
-    whose joints of that group were estimated): both hands present = the thesis's wholebody-valid,
-    one present = left-/right-hand-valid. A sample without valid body joints cannot be fused and is
-    left out; one with no valid hand is left out too (``no_hand_valid="exclude"``, the thesis's
-    extended set) or kept with the body scores alone (``"body"``).
-
-    A hand network predicting REST is a resting hand and is dropped: with both hands valid, when the
-    other hand does not predict REST (Algorithm 1, lines 3 and 6); with one valid hand, when the body
-    does not predict REST (lines 13 and 19).
-    """
-    named = [body, left, right]
-    _check_compatible(named)
-    class_names = body.class_names
-    if rest_class not in class_names:
-        raise FusionError(f"rest class {rest_class!r} is not a class of '{body.name}': {list(class_names)}")
-    if no_hand_valid not in ("exclude", "body"):
-        raise FusionError(f"no_hand_valid must be 'exclude' or 'body', got {no_hand_valid!r}")
-    rest = class_names.index(rest_class)
-
-    body_ids = body.sample_ids
-    left_valid = left.contains(body_ids)
-    right_valid = right.contains(body_ids)
-    body_set = set(body_ids.tolist())
-    excluded = {
-        "hand_valid_without_body": len((set(left.sample_ids.tolist()) | set(right.sample_ids.tolist())) - body_set),
-        "no_hand_valid": 0,
-    }
-    keep = left_valid | right_valid
-    if no_hand_valid == "exclude":
-        excluded["no_hand_valid"] = int(np.sum(~keep))
-    else:
-        keep = np.ones_like(keep)
-    ids = body_ids[keep]
-    left_valid, right_valid = left_valid[keep], right_valid[keep]
-    num_samples, num_classes = len(ids), body.num_classes
-
-    stacked = np.zeros((3, num_samples, num_classes), np.float32)
-    stacked[0] = body.scores[keep]
-    if left_valid.any():
-        stacked[1, left_valid] = left.select(ids[left_valid]).scores
-        _check_labels([body.select(ids[left_valid]), left.select(ids[left_valid])])
-    if right_valid.any():
-        stacked[2, right_valid] = right.select(ids[right_valid]).scores
-        _check_labels([body.select(ids[right_valid]), right.select(ids[right_valid])])
-
-    return HandRuleCases(
-        sample_ids=ids,
-        labels=body.labels[keep],
-        stacked=stacked,
-        left_valid=left_valid,
-        right_valid=right_valid,
-        case=algorithm1_cases(stacked, left_valid, right_valid, rest),
-        class_names=class_names,
-        rest_class=rest_class,
-        excluded=excluded,
-    )
-
-
-def hand_rule_fuse(cases: HandRuleCases, weights: HandRuleWeights = HandRuleWeights(), *, name: str = "body+left+right") -> Scores:
-    """Fused scores of Algorithm 1: each sample gets its case's weighted sum of (body, left, right)."""
-    combination = cases.combination()
-    fused = np.zeros(cases.stacked.shape[1:], np.float32)
-    # Only the combination's own networks enter its sum, exactly as in hand_rule_search, so the
-    # searched per-combination accuracies add up to the fused result.
-    for row, (combination_name, members) in enumerate(COMBINATIONS.items()):
-        chosen = np.flatnonzero(combination == row)
-        if len(chosen) == 0:
-            continue
-        values = combination_weights(combination_name, weights)
-        stacked = cases.stacked[[_NETWORK_ROW[m] for m in members]][:, chosen]
-        fused[chosen] = np.asarray(_weighted_sum(jnp.asarray([values], jnp.float32), jnp.asarray(stacked)))[0]
-    return Scores(cases.sample_ids, cases.labels, fused, cases.class_names, name)
-
-
-def hand_rule_search(
-    cases: HandRuleCases, *, step: float = 0.01, secondary_k: int = 3
-) -> tuple[HandRuleWeights, dict[str, SearchResult]]:
-    """Best weights per combination, each searched on the samples Algorithm 1 sends to it.
-
-    The cases depend only on validity and the single networks' predictions, never on the weights,
-    so the per-combination optima together maximise the ensemble's top-1 (then top-k). A
-    combination with no sample keeps the thesis's weights.
-    """
-    combination = cases.combination()
-    defaults = HandRuleWeights()
-    chosen: dict[str, tuple[float, ...]] = {}
-    results: dict[str, SearchResult] = {}
-    for row, (name, members) in enumerate(COMBINATIONS.items()):
-        if name == "body":
-            continue
-        samples = np.flatnonzero(combination == row)
-        if len(samples) == 0:
-            chosen[name] = getattr(defaults, name)
-            continue
-        stacked = cases.stacked[[_NETWORK_ROW[m] for m in members]][:, samples]
-        result = search_stacked(members, stacked, cases.labels[samples], step=step, secondary_k=secondary_k)
-        results[name] = result
-        chosen[name] = renormalised(result.best_weights)
-    return HandRuleWeights(**chosen), results
-
-
-def renormalised(weights: tuple[float, ...]) -> tuple[float, ...]:
-    """Rounded grid weights re-summed to exactly 1 in float64 (the last one absorbs the rounding)."""
-    head = [float(w) for w in weights[:-1]]
-    return tuple(head + [1.0 - sum(head)])
-
-
-# ----------------------------------------------------------------------------------------------
-# Coverage-weighted fusion: every network that saw part of its joint group takes part
-
-
-def sample_coverage(mask: np.ndarray, filled: np.ndarray | None = None) -> float:
-    """How much of its joint group a network saw in one sample, in [0, 1].
-
-    mask: (T, M, V) bool of the group sample; filled: same, values inferred by gap filling (not
-    seen). The share of person 0's joint-frames that were measured; 0 for an empty sample.
-    """
-    seen = mask[:, 0] if filled is None else mask[:, 0] & ~filled[:, 0]
-    return float(seen.mean()) if seen.size else 0.0
-
-
-@dataclass(frozen=True, eq=False)
-class CoverageCases:
-    """The samples of a coverage-weighted fusion, weights not applied yet (they can be searched).
-
-    sample_ids, labels: (N,); stacked: (n, N, K) scores of the n networks, zeros where a network has
-    no score; coverage: (n, N) in [0, 1], 0 where it has none. A sample is decided when any network
-    covers it (coverage > 0).
-    """
-
-    names: tuple[str, ...]
-    sample_ids: np.ndarray
-    labels: np.ndarray
-    stacked: np.ndarray
-    coverage: np.ndarray
-    class_names: tuple[str, ...]
-
-    def __len__(self) -> int:
-        return len(self.sample_ids)
-
-    @property
-    def decided(self) -> np.ndarray:
-        """(N,) bool: at least one network saw part of its group."""
-        return np.any(self.coverage > 0, axis=0)
-
-    def weighted(self) -> np.ndarray:
-        """(n, N, K): each network's scores times its coverage, the terms the weights multiply."""
-        return self.stacked * self.coverage[..., None].astype(np.float32)
-
-    def select(self, sample_ids: Sequence[str]) -> "CoverageCases":
-        """The same samples restricted to ``sample_ids`` (all must be present), in that order."""
-        index = {sample_id: row for row, sample_id in enumerate(self.sample_ids.tolist())}
-        missing = [str(s) for s in sample_ids if str(s) not in index]
-        if missing:
-            raise FusionError(f"coverage fusion: {len(missing)} requested samples are not in its set: {format_ids(missing)}")
-        rows = np.array([index[str(s)] for s in sample_ids], dtype=np.int64)
-        return CoverageCases(self.names, self.sample_ids[rows], self.labels[rows], self.stacked[:, rows],
-                             self.coverage[:, rows], self.class_names)
-
-
-def coverage_cases(
-    scores_list: Sequence[Scores],
-    coverage: Sequence[dict[str, float]],
-    *,
-    sample_ids: Sequence[str] | None = None,
-    labels: np.ndarray | None = None,
-) -> CoverageCases:
-    """Collect the networks' scores and coverages per sample.
-
-    coverage[i]: sample id -> network i's coverage (:func:`sample_coverage`) for every id it scored.
-    sample_ids / labels: the samples to decide (e.g. every sequence of a split, including those no
-    network saw); default the union of the networks' ids, labels from the scores.
-    """
-    _check_compatible(scores_list)
-    if len(coverage) != len(scores_list):
-        raise FusionError(f"coverage fusion: {len(scores_list)} networks but {len(coverage)} coverage maps")
-    if sample_ids is None:
-        union = dict.fromkeys(s for scores in scores_list for s in scores.sample_ids.tolist())
-        sample_ids = list(union)
-        known = {}
-        for scores in scores_list:
-            known.update(zip(scores.sample_ids.tolist(), scores.labels.tolist()))
-        labels = np.array([known[s] for s in sample_ids], np.int64)
-    elif labels is None or len(labels) != len(sample_ids):
-        raise FusionError("coverage fusion: give one label per sample id")
-    ids = np.asarray(list(sample_ids), dtype=str)
-    labels = np.asarray(labels, np.int64)
-    count, classes = len(ids), scores_list[0].num_classes
-    stacked = np.zeros((len(scores_list), count, classes), np.float32)
-    covered = np.zeros((len(scores_list), count), np.float32)
-    row_of = {sample_id: row for row, sample_id in enumerate(ids.tolist())}
-    for network, (scores, seen) in enumerate(zip(scores_list, coverage)):
-        lacking = [s for s in scores.sample_ids.tolist() if s not in seen]
-        if lacking:
-            raise FusionError(f"coverage fusion: '{scores.name}' has no coverage for {len(lacking)} of its samples: "
-                              f"{format_ids(lacking)}")
-        rows = np.array([row_of.get(s, -1) for s in scores.sample_ids.tolist()], np.int64)
-        inside = rows >= 0
-        wrong = np.flatnonzero(labels[rows[inside]] != scores.labels[inside])
-        if len(wrong):
-            raise FusionError(f"coverage fusion: labels of '{scores.name}' disagree with the samples' for {len(wrong)} "
-                              f"samples, e.g. {scores.sample_ids[inside][wrong[0]]!r}")
-        stacked[network, rows[inside]] = scores.scores[inside]
-        values = np.array([seen[s] for s in scores.sample_ids[inside].tolist()], np.float32)
-        if np.any((values < 0) | (values > 1)) or not np.all(np.isfinite(values)):
-            raise FusionError(f"coverage fusion: coverage of '{scores.name}' must be within [0, 1]")
-        covered[network, rows[inside]] = values
-    return CoverageCases(tuple(s.name for s in scores_list), ids, labels, stacked, covered,
-                         scores_list[0].class_names)
-
-
-def coverage_fuse(cases: CoverageCases, weights: Sequence[float], *, name: str = "coverage fusion") -> Scores:
-    """``o = sum_i weights[i] * coverage_i * scores_i`` on the decided samples (the others get no
-    decision and are not in the result)."""
-    array = check_weights(weights, len(cases.names), what=f"coverage fusion of {list(cases.names)}")
-    decided = np.flatnonzero(cases.decided)
-    terms = cases.weighted()[:, decided]
-    fused = np.asarray(_weighted_sum(jnp.asarray(array[None]), jnp.asarray(terms)))[0]
-    return Scores(cases.sample_ids[decided], cases.labels[decided], fused, cases.class_names, name)
-
-
-def coverage_search(cases: CoverageCases, *, step: float = 0.01, secondary_k: int = 3) -> SearchResult:
-    """Grid search of the coverage fusion's weights on its decided samples (the same simplex grid and
-    choice as :func:`grid_search`)."""
-    decided = np.flatnonzero(cases.decided)
-    return search_stacked(cases.names, cases.weighted()[:, decided], cases.labels[decided], step=step,
-                          secondary_k=secondary_k)

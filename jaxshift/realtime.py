@@ -27,7 +27,7 @@ most three, with ``jaxshift.tuning.configure(cpu_devices=min(3, os.cpu_count()))
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N``.
 
 A call runs all three networks (so its latency does not depend on which hands are valid), then
-applies Algorithm 1 of the thesis (:func:`jaxshift.fusion.algorithm1_cases`) to the three score
+applies Algorithm 1 of the thesis (:func:`jaxshift.hand_rule.algorithm1_cases`) to the three score
 vectors on the host. The scores equal the softmax of :func:`jaxshift.model.apply` in eval mode up to
 float rounding (XLA folds the constant batch norm differently): tests hold them to 1e-5.
 """
@@ -44,13 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxshift import checkpoint, cost, inference, model, tuning
-from jaxshift.fusion import (
-    CASES,
-    COMBINATIONS,
-    HandRuleWeights,
-    algorithm1_cases,
-    combination_weights,
-)
+from jaxshift.hand_rule import CASES, COMBINATIONS, HandRuleWeights, algorithm1_cases, combination_weights
 
 MEMBERS: tuple[str, ...] = ("body", "left", "right")
 
@@ -361,7 +355,7 @@ def decide(
 ) -> Decision:
     """Algorithm 1 for one sample from the softmax scores (K,) of ``body`` and of each valid hand
     (a hand is valid when its key is present), with the same cases and weights as
-    :func:`jaxshift.fusion.hand_rule_fuse` (a sample without valid hands gets the body's scores)."""
+    :func:`jaxshift.hand_rule.hand_rule_fuse` (a sample without valid hands gets the body's scores)."""
     if "body" not in scores:
         raise ValueError(f"decide needs the body scores, got {sorted(scores)}")
     num_classes = len(class_names)

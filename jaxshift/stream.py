@@ -22,7 +22,7 @@ scores are combined as the config says:
 * ``body_hands``: weighted sum of a body and a hands network; either invalid -> ``unknown`` (the
   fusion was measured on samples where both are valid).
 * ``body_left_right``: Algorithm 1 of the thesis (:func:`jaxshift.realtime.decide`, the same cases
-  and weights as :func:`jaxshift.fusion.hand_rule_fuse`) through a
+  and weights as :func:`jaxshift.hand_rule.hand_rule_fuse`) through a
   :class:`jaxshift.realtime.EnsembleDecider`; body invalid -> ``unknown``; no hand valid ->
   ``unknown`` with ``no_hand_valid: exclude`` (the thesis's set), the body alone with ``body``.
 
@@ -54,8 +54,9 @@ from jaxshift import checkpoint, inference
 from jaxshift.config import load_yaml
 from jaxshift.data import with_validity
 from jaxshift.dataset import make_sequence
-from jaxshift.evaluate import checkpoint_stream, checkpoint_validity_channel
-from jaxshift.fusion import HandRuleWeights, check_weights
+from jaxshift.scoring import checkpoint_stream, checkpoint_validity_channel
+from jaxshift.fusion import check_weights
+from jaxshift.hand_rule import HandRuleWeights
 from jaxshift.preprocess import PreprocessConfig, PreprocessError, group_layout, preprocess
 from jaxshift.realtime import EnsembleDecider, Network, decide
 from jaxshift.skeleton import get_layout, input_stream

@@ -45,16 +45,17 @@ from jaxshift.data import (
     num_train_batches,
     train_batch_indices,
 )
+from jaxshift.evaluate import TOPK
 from jaxshift.files import append_line, atomic_write, pause_for_test, remove_stale_temporaries
 from jaxshift.optim import SGD, OptimConfig, learning_rate, make_sgd, trainable_names
 from jaxshift.parallel import DataParallel, ParallelConfig, make_data_parallel, to_host
 from jaxshift.progress import Progress
+from jaxshift.scoring import fit_problems
 from jaxshift.skeleton import get_layout
 
 CLASSIFIER = "fc"
 # The ten Shift-GCN blocks a transfer config may name or count (train_last), in network order.
 NETWORK_BLOCKS: tuple[str, ...] = tuple(block for block in model.BLOCKS if block not in ("data_bn", CLASSIFIER))
-TOPK: tuple[int, ...] = (1, 3, 5)
 
 
 class TrainingError(RuntimeError):
@@ -293,28 +294,14 @@ def tree_flat_config(config: TrainConfig) -> dict[str, Any]:
 
 
 def _check_checkpoint_fits(ckpt_path: Path, meta: dict, info: Any, model_config: model.ModelConfig,
-                           *, require_classes: bool, what: str) -> None:
-    saved = dict(meta.get("model_config", {}))
-    layout = meta.get("layout")
-    if layout is not None and layout != info.layout:
-        raise TrainingError(
-            f"{ckpt_path}: {what} was trained on layout '{layout}' but the dataset has layout '{info.layout}'"
-        )
-    for field_name, wanted in (("num_joints", model_config.num_joints), ("num_persons", model_config.num_persons),
-                               ("in_channels", model_config.in_channels)):
-        if saved.get(field_name) != wanted:
-            raise TrainingError(
-                f"{ckpt_path}: {what} has {field_name}={saved.get(field_name)} but the dataset needs {wanted}"
-            )
-    if require_classes:
-        names = meta.get("class_names")
-        if saved.get("num_classes") != model_config.num_classes or (names is not None and list(names) != list(info.class_names)):
-            raise TrainingError(
-                f"{ckpt_path}: {what} has {saved.get('num_classes')} classes {list(names or [])[:5]}... but the "
-                f"dataset has {model_config.num_classes} {list(info.class_names)[:5]}...; "
-                + ("set transfer.new_classifier: true to replace the classifier" if what.startswith("the pre-trained")
-                   else "use a new --run-dir for a different dataset")
-            )
+                           *, require_classes: bool, what: str, stream: str) -> None:
+    problems = fit_problems(meta, info, model_config, classes=require_classes, stream=stream)
+    if problems:
+        hint = ""
+        if any(" classes " in problem for problem in problems):
+            hint = ("; set transfer.new_classifier: true to replace the classifier" if what.startswith("the pre-trained")
+                    else "; use a new --run-dir for a different dataset")
+        raise TrainingError(f"{ckpt_path}: {what} " + "; ".join(problems) + hint)
 
 
 def _prepare(config: TrainConfig, run_dir: Path, resume: bool) -> _Prepared:
@@ -366,7 +353,8 @@ def _prepare(config: TrainConfig, run_dir: Path, resume: bool) -> _Prepared:
 
     if resume and last.exists():
         ckpt = checkpoint.load(last)
-        _check_checkpoint_fits(last, ckpt.meta, info, model_config, require_classes=True, what="the run's last.ckpt")
+        _check_checkpoint_fits(last, ckpt.meta, info, model_config, require_classes=True, what="the run's last.ckpt",
+                               stream=config.data.stream)
         if ckpt.opt_state is None:
             raise TrainingError(f"{last}: has no optimiser state; it cannot be resumed")
         missing = [key for key in ("epoch", "step", "best_val_top1", "best_epoch") if key not in ckpt.meta]
@@ -390,8 +378,8 @@ def _prepare(config: TrainConfig, run_dir: Path, resume: bool) -> _Prepared:
     if not source.exists():
         raise TrainingError(f"transfer.checkpoint {source}: no such file")
     ckpt = checkpoint.load(source)
-    _check_checkpoint_fits(source, ckpt.meta, info, model_config,
-                           require_classes=not config.transfer.new_classifier, what="the pre-trained checkpoint")
+    _check_checkpoint_fits(source, ckpt.meta, info, model_config, require_classes=not config.transfer.new_classifier,
+                           what="the pre-trained checkpoint", stream=config.data.stream)
     params = {block: value for block, value in ckpt.params.items()}
     if config.transfer.new_classifier:
         fresh, _ = model.init(classifier_key, model_config)

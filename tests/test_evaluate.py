@@ -163,7 +163,8 @@ def test_score_checkpoint_matches_direct_apply_and_keeps_ids(tmp_path) -> None:
 
     from jaxshift import checkpoint, model
     from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
-    from jaxshift.evaluate import ScoresError, score_checkpoint
+    from jaxshift.evaluate import ScoresError
+    from jaxshift.scoring import score_checkpoint
 
     rng = np.random.default_rng(0)
     sequences = [
@@ -193,8 +194,11 @@ def test_score_checkpoint_matches_direct_apply_and_keeps_ids(tmp_path) -> None:
         score_checkpoint(path, dataset, split="subjects")
     other = checkpoint.save(tmp_path / "other.ckpt", params=params, state=state,
                             meta=meta | {"class_names": ["W", "X", "Y", "Z"]})
-    with pytest.raises(ScoresError, match="the checkpoint was trained on classes"):
+    with pytest.raises(ScoresError, match=r"other.ckpt on .*: the checkpoint has 4 classes \['W', 'X'"):
         score_checkpoint(other, dataset, split="subjects", subset="val")
+    moved = checkpoint.save(tmp_path / "moved.ckpt", params=params, state=state, meta=meta | {"layout": "left_hand"})
+    with pytest.raises(ScoresError, match="the checkpoint was trained on layout 'left_hand' but the dataset has layout"):
+        score_checkpoint(moved, dataset)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from conftest import shared_path
 
-from jaxshift import fusion
+from jaxshift import coverage_fusion, fusion, hand_rule
 from jaxshift.evaluate import Scores, compute_metrics
-from jaxshift.fusion import FusionError, HandRuleWeights
+from jaxshift.fusion import FusionError
+from jaxshift.hand_rule import HandRuleWeights
 
 CLASSES = ("PICK", "PLACE", "WAVE", "REST")
 REST = 3
@@ -186,13 +187,13 @@ def _hand_rule_world() -> tuple[Scores, Scores, Scores, dict[str, str]]:
 
 def test_algorithm1_sorts_every_branch() -> None:
     body, left, right, expected = _hand_rule_world()
-    cases = fusion.hand_rule_cases(body, left, right)
+    cases = hand_rule.hand_rule_cases(body, left, right)
     assert "no-hand" not in cases.sample_ids.tolist()  # default: the thesis's extended set
     assert cases.excluded == {"hand_valid_without_body": 1, "no_hand_valid": 1}
     assert dict(zip(cases.sample_ids.tolist(), cases.case_names().tolist())) == {
         s: case for s, case in expected.items() if s != "no-hand"
     }
-    kept = fusion.hand_rule_cases(body, left, right, no_hand_valid="body")
+    kept = hand_rule.hand_rule_cases(body, left, right, no_hand_valid="body")
     assert dict(zip(kept.sample_ids.tolist(), kept.case_names().tolist()))["no-hand"] == "no_hand_valid"
     assert kept.excluded["no_hand_valid"] == 0
 
@@ -200,7 +201,7 @@ def test_algorithm1_sorts_every_branch() -> None:
 def test_algorithm1_fuses_each_branch_with_its_weights() -> None:
     body, left, right, _ = _hand_rule_world()
     weights = HandRuleWeights()
-    fused = fusion.hand_rule_fuse(fusion.hand_rule_cases(body, left, right, no_hand_valid="body"), weights)
+    fused = hand_rule.hand_rule_fuse(hand_rule.hand_rule_cases(body, left, right, no_hand_valid="body"), weights)
     b, lh, rh = (dict(zip(s.sample_ids.tolist(), s.scores)) for s in (body, left, right))
     expect = {
         "both-left-rest": 0.5 * b["both-left-rest"] + 0.5 * rh["both-left-rest"],  # left hand dropped
@@ -228,10 +229,10 @@ def test_algorithm1_fuses_each_branch_with_its_weights() -> None:
 def test_algorithm1_refuses_unknown_rest_class_and_label_mismatch() -> None:
     body, left, right, _ = _hand_rule_world()
     with pytest.raises(FusionError, match="rest class 'IDLE' is not a class of 'body'"):
-        fusion.hand_rule_cases(body, left, right, rest_class="IDLE")
+        hand_rule.hand_rule_cases(body, left, right, rest_class="IDLE")
     wrong = Scores(right.sample_ids, (right.labels + 1) % 4, right.scores, CLASSES, "right")
     with pytest.raises(FusionError, match="labels disagree between 'body' and 'right'"):
-        fusion.hand_rule_cases(body, left, wrong)
+        hand_rule.hand_rule_cases(body, left, wrong)
 
 
 def test_algorithm1_search_finds_planted_weights_per_combination() -> None:
@@ -247,15 +248,15 @@ def test_algorithm1_search_finds_planted_weights_per_combination() -> None:
                   CLASSES, "left")
     right = Scores(ids("both", 6) + ids("right", 4), np.zeros(10, np.int64),
                    np.concatenate([both[2], only_right[1]]), CLASSES, "right")
-    cases = fusion.hand_rule_cases(body, left, right)
+    cases = hand_rule.hand_rule_cases(body, left, right)
     assert cases.counts()["both_valid/active"] == 6
-    weights, results = fusion.hand_rule_search(cases, step=0.05)
+    weights, results = hand_rule.hand_rule_search(cases, step=0.05)
     assert weights.body_left_right == pytest.approx((0.2, 0.3, 0.5))
     assert weights.body_left == pytest.approx((0.7, 0.3))
     assert weights.body_right == pytest.approx((0.4, 0.6))
     assert all(result.best_top1 == 1.0 for result in results.values())
-    assert compute_metrics(fusion.hand_rule_fuse(cases, weights)).top1 == 1.0
-    assert compute_metrics(fusion.hand_rule_fuse(cases, HandRuleWeights())).top1 < 1.0
+    assert compute_metrics(hand_rule.hand_rule_fuse(cases, weights)).top1 == 1.0
+    assert compute_metrics(hand_rule.hand_rule_fuse(cases, HandRuleWeights())).top1 < 1.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -377,7 +378,7 @@ def test_ensembles_search_weights_on_held_out_samples_and_report_them_on_others(
     assert section["search"]["best_weights"] == dict(zip(streams, on_val.best_weights))
     assert section["search"]["held_out"] and section["search"]["num_samples"] == 24
     # ... and the searched row's accuracy is those weights applied to the reported samples.
-    expected = compute_metrics(fusion.fuse(test_scores, fusion.renormalised(on_val.best_weights)), topk=(1, 2))
+    expected = compute_metrics(fusion.fuse(test_scores, hand_rule.renormalised(on_val.best_weights)), topk=(1, 2))
     assert searched["top1"] == pytest.approx(100 * expected.top1)
     equal = compute_metrics(fusion.fuse(test_scores, [0.25] * 4), topk=(1,))
     assert section["rows"][4]["top1"] == pytest.approx(100 * equal.top1)
@@ -442,28 +443,28 @@ def _coverage_world() -> tuple[list[Scores], list[dict[str, float]]]:
 
 
 def test_coverage_fusion_weights_each_network_by_what_it_saw() -> None:
-    assert fusion.sample_coverage(np.array([[[True, False]], [[True, True]]])) == 0.75
+    assert coverage_fusion.sample_coverage(np.array([[[True, False]], [[True, True]]])) == 0.75
     filled = np.array([[[False, False]], [[True, False]]])
-    assert fusion.sample_coverage(np.array([[[True, False]], [[True, True]]]), filled) == 0.5
+    assert coverage_fusion.sample_coverage(np.array([[[True, False]], [[True, True]]]), filled) == 0.5
     scores, coverage = _coverage_world()
-    cases = fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2", "s3"], labels=np.array([0, 1, 1, 0]))
+    cases = coverage_fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2", "s3"], labels=np.array([0, 1, 1, 0]))
     np.testing.assert_array_equal(cases.decided, [True, True, True, False])
-    fused = fusion.coverage_fuse(cases, (0.5, 0.5, 0.0))
+    fused = coverage_fusion.coverage_fuse(cases, (0.5, 0.5, 0.0))
     assert fused.sample_ids.tolist() == ["s0", "s1", "s2"]
     # s1: a 0.5*0.5*[0.6, 0.4] + b 0.5*1*[0.2, 0.8] = [0.25, 0.5]; s2: [0.275 + 0.0375, 0.225 + 0.0875]
     np.testing.assert_allclose(fused.scores, [[0.45, 0.05], [0.25, 0.5], [0.3125, 0.3125]], rtol=1e-6)
-    result = fusion.coverage_search(cases, step=0.5)
+    result = coverage_fusion.coverage_search(cases, step=0.5)
     assert result.num_samples == 3 and result.best_top1 == 1.0
 
 
 def test_coverage_fusion_refuses_what_it_cannot_weigh() -> None:
     scores, coverage = _coverage_world()
     with pytest.raises(FusionError, match="'b' has no coverage for 1"):
-        fusion.coverage_cases(scores, [coverage[0], {"s1": 1.0}, coverage[2]])
+        coverage_fusion.coverage_cases(scores, [coverage[0], {"s1": 1.0}, coverage[2]])
     with pytest.raises(FusionError, match="within"):
-        fusion.coverage_cases(scores, [coverage[0], coverage[1], {"s2": 1.5}])
+        coverage_fusion.coverage_cases(scores, [coverage[0], coverage[1], {"s2": 1.5}])
     with pytest.raises(FusionError, match="labels of 'a' disagree"):
-        fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2"], labels=np.array([1, 1, 1]))
+        coverage_fusion.coverage_cases(scores, coverage, sample_ids=["s0", "s1", "s2"], labels=np.array([1, 1, 1]))
 
 
 def test_fusion_search_reports_the_coverage_fusion(tmp_path) -> None:

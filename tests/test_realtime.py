@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxshift import fusion, model, realtime, tuning
+from jaxshift import hand_rule, model, realtime, tuning
 from test_fusion import CLASSES, REST, _hand_rule_world
 
 FRAMES = 8
@@ -169,7 +169,7 @@ def test_decision_applies_algorithm1_like_the_batch_fusion() -> None:
     assert neither.class_name == CLASSES[int(np.argmax(neither.scores["body"]))]
     # Every branch of Algorithm 1, one sample each, against hand_rule_fuse.
     body, left, right, expected = _hand_rule_world()
-    batch = fusion.hand_rule_fuse(fusion.hand_rule_cases(body, left, right, no_hand_valid="body"))
+    batch = hand_rule.hand_rule_fuse(hand_rule.hand_rule_cases(body, left, right, no_hand_valid="body"))
     for sample_id, want in zip(batch.sample_ids.tolist(), batch.scores):
         scores = {"body": body.select([sample_id]).scores[0]}
         for name, hand in (("left", left), ("right", right)):

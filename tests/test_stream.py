@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from data_tools.build import BuildConfig, SourceConfig, build_datasets
-from jaxshift import checkpoint, fusion, model, stream
+from jaxshift import checkpoint, fusion, hand_rule, model, stream
 from jaxshift.config import ConfigError, build, to_dict
 from jaxshift.dataset import DatasetInfo, make_sequence, open_dataset, write_dataset
-from jaxshift.evaluate import score_checkpoint
+from jaxshift.scoring import score_checkpoint
 from jaxshift.preprocess import PreprocessConfig
 from jaxshift.realtime import Network
 from jaxshift.skeleton import get_layout
@@ -124,9 +124,9 @@ def test_the_build_records_its_preprocessing(shared_world: dict) -> None:
 def test_replay_decides_as_the_offline_hand_rule(shared_world: dict) -> None:
     decisions = replay(recogniser(shared_world, "body_left_right"), shared_world)
     offline = shared_world["offline"]
-    cases = fusion.hand_rule_cases(offline["body"], offline["left_hand"], offline["right_hand"], rest_class="REST")
-    weights = fusion.HandRuleWeights((0.7, 0.3), (0.5, 0.5), (0.4, 0.3, 0.3))
-    fused = fusion.hand_rule_fuse(cases, weights)
+    cases = hand_rule.hand_rule_cases(offline["body"], offline["left_hand"], offline["right_hand"], rest_class="REST")
+    weights = hand_rule.HandRuleWeights((0.7, 0.3), (0.5, 0.5), (0.4, 0.3, 0.3))
+    fused = hand_rule.hand_rule_fuse(cases, weights)
     expected = dict(zip(cases.sample_ids.tolist(), range(len(cases))))
     decided = [k for k, d in enumerate(decisions) if d.decided]
     # The windows the build keeps with a hand valid are exactly the ones decided live.
@@ -321,7 +321,7 @@ def test_fusion_search_writes_a_recognition_config_that_loads(shared_world: dict
     loaded = stream.load_config(path)
     assert loaded.combine == "body_left_right" and loaded.preprocess == PREPROCESS
     assert loaded.body_hands is not None and loaded.body_hands.hands == "hands"
-    assert loaded.body_left_right.weights == fusion.HandRuleWeights((0.7, 0.3), (0.5, 0.5), (0.4, 0.3, 0.3))
+    assert loaded.body_left_right.weights == hand_rule.HandRuleWeights((0.7, 0.3), (0.5, 0.5), (0.4, 0.3, 0.3))
     with open_dataset(tmp / "body.h5") as dataset:
         spans = [s.frame_time[-1] - s.frame_time[0] for s in dataset]
     assert loaded.window.seconds == pytest.approx(float(np.median(spans)), abs=1e-3)

@@ -12,7 +12,8 @@ from jaxshift import checkpoint, model, train
 from jaxshift.config import ConfigError, build
 from jaxshift.data import DataConfig, DataError, load_training_data
 from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
-from jaxshift.evaluate import ScoresError, checkpoint_stream, score_arrays, score_checkpoint
+from jaxshift.evaluate import ScoresError
+from jaxshift.scoring import checkpoint_stream, score_arrays, score_checkpoint
 from jaxshift.skeleton import INPUT_STREAMS, get_layout, input_stream
 
 HAND = get_layout("hand")

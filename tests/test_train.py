@@ -41,7 +41,8 @@ def write_hand_dataset(path: Path, *, frames: int = 8, classes: int = 3, samples
     return write_dataset(path, sequences, info, splits={"subjects": split})
 
 
-def write_pretrained(path: Path, *, layout: str = "hand", joints: int = 12, classes: int = 5) -> Path:
+def write_pretrained(path: Path, *, layout: str = "hand", joints: int = 12, classes: int = 5,
+                     stream: str | None = None) -> Path:
     """A 'pre-trained' checkpoint: an init with moved BN statistics, so freezing them is observable."""
     config = model.ModelConfig(num_classes=classes, num_joints=joints)
     params, state = model.init(jax.random.key(3), config)
@@ -49,7 +50,8 @@ def write_pretrained(path: Path, *, layout: str = "hand", joints: int = 12, clas
     checkpoint.save(path, params=jax.tree.map(np.asarray, params), state=state,
                     meta={"model_config": {"num_classes": classes, "num_joints": joints, "num_persons": 1,
                                            "in_channels": 3, "shift_gradient": "reference"},
-                          "layout": layout, "class_names": [f"pre{k}" for k in range(classes)]})
+                          "layout": layout, "class_names": [f"pre{k}" for k in range(classes)]}
+                    | ({} if stream is None else {"stream": stream}))
     return path
 
 
@@ -272,6 +274,9 @@ def test_config_errors_before_training(world, tmp_path):
             r"body.ckpt: the pre-trained checkpoint was trained on layout 'body' but the dataset has layout 'hand'")
     refused(make_config(world, transfer={"new_classifier": False, "learnable": LEARNABLE}),
             r"pre.ckpt: the pre-trained checkpoint has 5 classes .* but the dataset has 3")
+    bone_ckpt = write_pretrained(tmp_path / "bone.ckpt", stream="bone")
+    refused(make_config(world, transfer={"checkpoint": str(bone_ckpt)}),
+            r"bone.ckpt: the pre-trained checkpoint was trained on the 'bone' input stream, not 'joint'")
     refused(make_config(world, transfer={"checkpoint": str(tmp_path / "missing.ckpt")}), "no such file")
     short = write_hand_dataset(tmp_path / "short.h5", frames=6)
     refused(make_config(world, data={"path": str(short)}), r"T=6 frames, not a multiple of 4")
