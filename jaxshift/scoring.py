@@ -147,7 +147,9 @@ def fit_problems(meta: dict, info: DatasetInfo, wanted: ModelConfig, *, classes:
     layout = meta.get("layout")
     if layout is not None and layout != info.layout:
         problems.append(f"was trained on layout '{layout}' but the dataset has layout '{info.layout}'")
-    saved = dict(meta.get("model_config", {}))
+    # Read as checkpoint.model_config reads it: a field the meta leaves out has its default.
+    defaults = {f.name: f.default for f in dataclasses.fields(ModelConfig) if f.default is not dataclasses.MISSING}
+    saved = defaults | dict(meta.get("model_config", {}))
     for name in ("num_joints", "num_persons", "in_channels"):
         if saved.get(name) != getattr(wanted, name):
             problems.append(f"has {name}={saved.get(name)} but the dataset needs {getattr(wanted, name)}")
