@@ -121,7 +121,7 @@ def load(path: str | Path) -> Checkpoint:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
-    arrays = _read_npz(path, "checkpoint")
+    arrays = read_npz(path, "checkpoint")
     if _META_KEY not in arrays:
         raise CheckpointError(f"{path}: not a jaxshift checkpoint (no {_META_KEY} entry)")
     header = _read_header(path, arrays.pop(_META_KEY))
@@ -201,7 +201,7 @@ def _is_leaf_spec(value: Any) -> bool:
             and all(isinstance(size, int) and not isinstance(size, bool) and size >= 0 for size in value[1]))
 
 
-def _read_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+def read_npz(path: Path, what: str) -> dict[str, np.ndarray]:
     """Every array of an ``.npz`` file by name, each zip member read in full (zipfile then checks its
     CRC-32) and parsed strictly; any damage is a CheckpointError naming ``path``. ``what`` names the
     kind of file in messages."""
@@ -258,39 +258,3 @@ def _parse_npy(path: Path, member: str, data: bytes) -> np.ndarray:
 def model_config(ckpt: Checkpoint) -> ModelConfig:
     """The :class:`ModelConfig` a checkpoint was made with (from ``meta["model_config"]``)."""
     return build(ModelConfig, dict(ckpt.meta["model_config"]), source="checkpoint meta.model_config")
-
-
-def read_original_state_dict(path: str | Path) -> dict[str, np.ndarray]:
-    """An original-format state_dict (original key names -> arrays) from ``.npz`` or ``.pt``.
-
-    ``.npz`` needs nothing extra. ``.pt`` is loaded by torch where it is installed (``weights_only=True``,
-    on the CPU); without torch a zip-format ``.pt`` (torch >= 1.6) is read by
-    :func:`jaxshift.torch_pickle.read_state_dict`, and a legacy one needs torch
-    (``pip install 'jaxshift[torch]'``). Feed the result to ``state_dict.from_original_state_dict``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
-    suffix = path.suffix.lower()
-    if suffix == ".npz":
-        return _read_npz(path, "state_dict")
-    if suffix in (".pt", ".pth"):
-        try:
-            import torch
-        except ImportError:
-            from jaxshift.torch_pickle import read_state_dict
-
-            return read_state_dict(path)
-        try:
-            loaded = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as error:  # torch raises many types for a bad file
-            raise CheckpointError(f"{path}: torch cannot read it ({type(error).__name__}: {error})") from None
-        if not isinstance(loaded, Mapping):
-            raise CheckpointError(f"{path}: expected a state_dict (a mapping of names to tensors), got {type(loaded).__name__}")
-        result = {}
-        for name, value in loaded.items():
-            if not hasattr(value, "detach"):
-                raise CheckpointError(f"{path}: entry '{name}' is a {type(value).__name__}, not a tensor")
-            result[name] = value.detach().cpu().numpy()
-        return result
-    raise CheckpointError(f"{path}: unknown state_dict format '{suffix}' (expected .npz or .pt)")

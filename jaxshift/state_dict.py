@@ -3,19 +3,21 @@
 Names, order and shapes come from :func:`jaxshift.model.state_dict_entries`, the one description of
 the network's parameters; this module turns it into the original format and back:
 
-    config, params, state = from_original_state_dict(np.load("ntu60_xsub_joint.npz"))
+    config, params, state = from_original_state_dict(read_original_state_dict("ntu60_xsub_joint.pt"))
     sd = to_original_state_dict(config, params, state)     # names -> numpy arrays, original dtypes
 """
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import shift
+from jaxshift import shift, torch_pickle
+from jaxshift.checkpoint import CheckpointError, read_npz
 from jaxshift.model import FEATURE_CHANNELS, ModelConfig, Params, State, block_specs, state_dict_entries
 from jaxshift.tree import flatten, unflatten
 
@@ -124,3 +126,37 @@ def to_original_state_dict(config: ModelConfig, params: Params, state: State) ->
     if leftover:
         raise ValueError(f"params/state hold entries Shift-GCN does not have: {sorted(leftover)}")
     return sd
+
+
+def read_original_state_dict(path: str | Path) -> dict[str, np.ndarray]:
+    """An original-format state_dict (original key names -> arrays) from ``.npz`` or ``.pt``.
+
+    ``.npz`` needs nothing extra. ``.pt`` is loaded by torch where it is installed (``weights_only=True``,
+    on the CPU); without torch a zip-format ``.pt`` (torch >= 1.6) is read by
+    :func:`jaxshift.torch_pickle.read_state_dict`, and a legacy one needs torch
+    (``pip install 'jaxshift[torch]'``). Feed the result to :func:`from_original_state_dict`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return read_npz(path, "state_dict")
+    if suffix in (".pt", ".pth"):
+        try:
+            import torch
+        except ImportError:
+            return torch_pickle.read_state_dict(path)
+        try:
+            loaded = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as error:  # torch raises many types for a bad file
+            raise CheckpointError(f"{path}: torch cannot read it ({type(error).__name__}: {error})") from None
+        if not isinstance(loaded, Mapping):
+            raise CheckpointError(f"{path}: expected a state_dict (a mapping of names to tensors), got {type(loaded).__name__}")
+        result = {}
+        for name, value in loaded.items():
+            if not hasattr(value, "detach"):
+                raise CheckpointError(f"{path}: entry '{name}' is a {type(value).__name__}, not a tensor")
+            result[name] = value.detach().cpu().numpy()
+        return result
+    raise CheckpointError(f"{path}: unknown state_dict format '{suffix}' (expected .npz or .pt)")

@@ -346,7 +346,7 @@ def test_read_original_npz_round_trips_through_the_model(tmp_path: Path) -> None
     sd = state_dict.to_original_state_dict(CONFIG, params, state)
     path = tmp_path / "original.npz"
     np.savez(path, **sd)
-    read = checkpoint.read_original_state_dict(path)
+    read = state_dict.read_original_state_dict(path)
     assert list(read) == list(sd) and all(read[k].dtype == sd[k].dtype for k in sd)
     config, params_back, _ = state_dict.from_original_state_dict(read, shift_gradient="autodiff")
     assert config == CONFIG
@@ -365,7 +365,7 @@ def test_reading_pt_without_torch_is_a_clear_error(tmp_path: Path, monkeypatch) 
 
     monkeypatch.setattr(builtins, "__import__", no_torch)
     with pytest.raises(checkpoint.CheckpointError, match=r"needs torch \(pip install 'jaxshift\[torch\]'\)"):
-        checkpoint.read_original_state_dict(path)
+        state_dict.read_original_state_dict(path)
 
 
 def test_reading_pt_with_torch(tmp_path: Path) -> None:
@@ -374,7 +374,7 @@ def test_reading_pt_with_torch(tmp_path: Path) -> None:
     sd = state_dict.to_original_state_dict(CONFIG, params, state)
     path = tmp_path / "original.pt"
     torch.save({name: torch.from_numpy(np.array(value)) for name, value in sd.items()}, path)
-    read = checkpoint.read_original_state_dict(path)
+    read = state_dict.read_original_state_dict(path)
     assert all(np.array_equal(read[k], sd[k]) and read[k].dtype == sd[k].dtype for k in sd)
 
 
@@ -382,4 +382,4 @@ def test_unknown_state_dict_suffix(tmp_path: Path) -> None:
     path = tmp_path / "weights.h5"
     path.write_bytes(b"")
     with pytest.raises(checkpoint.CheckpointError, match="unknown state_dict format '.h5'"):
-        checkpoint.read_original_state_dict(path)
+        state_dict.read_original_state_dict(path)

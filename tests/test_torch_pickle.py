@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxshift import checkpoint, torch_pickle
+from jaxshift import state_dict, torch_pickle
 from jaxshift.checkpoint import CheckpointError
 
 FIXTURE = Path(__file__).parent / "fixtures" / "tiny_state_dict.pt"
@@ -56,7 +56,7 @@ def test_reads_a_real_torch_save_file_without_torch() -> None:
 
 def test_read_original_state_dict_uses_it_when_torch_is_absent(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` raises ImportError
-    _assert_same(checkpoint.read_original_state_dict(FIXTURE), expected())
+    _assert_same(state_dict.read_original_state_dict(FIXTURE), expected())
 
 
 def test_agrees_with_torch_load() -> None:
