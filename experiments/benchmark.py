@@ -14,7 +14,7 @@ report has no ratio to PyTorch at all: a ratio is only ever measured in the same
 
 Otherwise measured in one process, back to back (docs/performance.md):
 
-* ``train``: the trainer's own jitted step (:func:`jaxshift.train.make_train_step`: train-mode
+* ``train``: the trainer's own jitted step (:func:`jaxshift.steps.make_train_step`: train-mode
   forward, mean cross-entropy, gradients with the reference shift-position rule, the original's
   nesterov SGD with per-name weight decay, new BN state; params and optimiser state donated).
 * ``eval``: the jitted eval-mode forward (logits).
@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.side_by_side import machine_ticks
-from jaxshift import cost, inference, model, optim, realtime, train, tuning
+from jaxshift import cost, inference, model, optim, realtime, steps, tuning
 from jaxshift.augment import AugmentConfig
 
 
@@ -248,7 +248,7 @@ def train_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[],
     config, params, state = benchmark_network(case, seed)
     sgd = optim.make_sgd(optim.OptimConfig(), params)
     opt_state = sgd.init(params)
-    step = train.make_train_step(config, sgd, AugmentConfig(), True)
+    step = steps.make_train_step(config, sgd, AugmentConfig(), True)
     x, labels = _inputs(case, batch_size, seed)
     lr = jnp.asarray(0.01, jnp.float32)
     key = jax.random.PRNGKey(seed)

@@ -21,7 +21,8 @@ from typing import Any, Sequence
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError, parse_override
 from jaxshift.dataset import DatasetError
-from jaxshift.train import NETWORK_BLOCKS, TrainingError, fit, load_train_config
+from jaxshift.train import fit
+from jaxshift.train_config import NETWORK_BLOCKS, TrainingError, load_train_config
 
 
 def parse_depths(text: str) -> list[int]:

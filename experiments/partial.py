@@ -49,7 +49,8 @@ from jaxshift.scoring import score_checkpoint
 from jaxshift.files import atomic_write
 from jaxshift.gaps import GapConfig
 from jaxshift.preprocess import PreprocessConfig
-from jaxshift.train import TrainConfig, TrainingError, fit
+from jaxshift.train import fit
+from jaxshift.train_config import TrainConfig, TrainingError
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,8 @@ from jaxshift import plots
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError
 from jaxshift.dataset import DatasetError
-from jaxshift.train import TrainConfig, TrainingDiverged, TrainingError, cli_config, fit
+from jaxshift.train import fit
+from jaxshift.train_config import TrainConfig, TrainingDiverged, TrainingError, cli_config
 
 
 def parser(description: str) -> argparse.ArgumentParser:

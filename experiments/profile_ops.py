@@ -58,7 +58,7 @@ from experiments.benchmark import (
     matmul_peak_gflops,
     train_call,
 )
-from jaxshift import nn, shift, train, tuning
+from jaxshift import nn, shift, steps, tuning
 
 KINDS: tuple[str, ...] = ("matmul", "matmul (batched)", "reduction", "gather", "pad", "elementwise", "other")
 
@@ -221,12 +221,12 @@ def replaced(parts: Sequence[str]) -> Iterator[None]:
     try:
         for module, name, stand_in in swaps:
             setattr(module, name, stand_in)
-        train.make_train_step.cache_clear()
+        steps.make_train_step.cache_clear()
         yield
     finally:
         for module, name, original in originals:
             setattr(module, name, original)
-        train.make_train_step.cache_clear()
+        steps.make_train_step.cache_clear()
 
 
 def ablate(case: Case, mode: str, batch_size: int, rounds: int) -> list[dict]:

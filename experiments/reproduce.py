@@ -169,7 +169,8 @@ def _quality(raw: Path, split: str | None, groups: Sequence[str]) -> dict[str, A
 
 def _train(stage: TrainingStage, group: str, extra: dict[str, Any], run_dir: Path, resume: bool) -> dict[str, Any]:
     """Train one network (or keep a finished run with ``resume``); returns its resolved config and summary."""
-    from jaxshift.train import fit, load_train_config
+    from jaxshift.train import fit
+    from jaxshift.train_config import load_train_config
 
     overrides = [stage.overrides, stage.group_overrides.get(group, {}), extra]
     config = load_train_config(config_path(stage.config.replace("{group}", group)), overrides)

@@ -8,7 +8,7 @@ lists their signatures):
   ``from_original_state_dict``, ``to_original_state_dict``; fast evaluation [inference]: ``predict``;
 - data [skeleton, dataset, preprocess]: ``get_layout``, ``input_stream``, ``open_dataset``,
   ``PreprocessConfig`` (the steps themselves: ``jaxshift.preprocess.preprocess``);
-- training [train]: ``TrainConfig``, ``load_train_config``, ``fit``; checkpoints [checkpoint]:
+- training [train_config, train]: ``TrainConfig``, ``load_train_config``, ``fit``; checkpoints [checkpoint]:
   ``load_checkpoint``, ``save_checkpoint``;
 - evaluation and fusion [evaluate, scoring, fusion, hand_rule]: ``Scores``, ``score_checkpoint``, ``compute_metrics``,
   ``load_scores``, ``save_scores``, ``fuse``, ``grid_search``, ``hand_rule_fuse``;
@@ -35,8 +35,8 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "input_stream": ("skeleton", "input_stream"),
     "open_dataset": ("dataset", "open_dataset"),
     "PreprocessConfig": ("preprocess", "PreprocessConfig"),
-    "TrainConfig": ("train", "TrainConfig"),
-    "load_train_config": ("train", "load_train_config"),
+    "TrainConfig": ("train_config", "TrainConfig"),
+    "load_train_config": ("train_config", "load_train_config"),
     "fit": ("train", "fit"),
     "load_checkpoint": ("checkpoint", "load"),
     "save_checkpoint": ("checkpoint", "save"),

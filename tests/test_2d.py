@@ -195,7 +195,8 @@ def raw_kinect_dataset(path: Path, samples: int = 12) -> Path:
 
 @pytest.mark.heavy  # compiles the network once (V=20, T=8, batch 4)
 def test_a_projected_2d_dataset_builds_and_trains_one_epoch_with_in_channels_2(tmp_path: Path) -> None:
-    from jaxshift.train import TrainConfig, fit  # here: importing it compiles nothing, but pulls in JAX
+    from jaxshift.train import fit  # here: importing it compiles nothing, but pulls in JAX
+    from jaxshift.train_config import TrainConfig
 
     config = build(BuildConfig, {
         "source": {"path": str(raw_kinect_dataset(tmp_path / "raw.h5"))},

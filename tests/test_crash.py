@@ -22,7 +22,8 @@ from jax.experimental.compilation_cache import compilation_cache
 from jaxshift import checkpoint, files, model
 from jaxshift.config import build
 from jaxshift.files import append_line, atomic_write, is_temporary, remove_stale_temporaries
-from jaxshift.train import TrainConfig, fit
+from jaxshift.train import fit
+from jaxshift.train_config import TrainConfig
 from jaxshift.tree import flatten
 
 # --- files: umask, durability, stale temporaries ------------------------------------------------
@@ -103,7 +104,8 @@ TIMELINE = [
     + [f"checkpoint last.ckpt epoch {epoch}"]
 ]
 # A training process run exactly as a user's, through the library.
-CHILD = ("import sys; from pathlib import Path; from jaxshift.train import fit, load_train_config; "
+CHILD = ("import sys; from pathlib import Path; from jaxshift.train import fit; "
+         "from jaxshift.train_config import load_train_config; "
          "fit(load_train_config(sys.argv[1]), Path(sys.argv[2]), resume=sys.argv[3] == 'resume')")
 
 

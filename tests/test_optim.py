@@ -96,7 +96,7 @@ def test_train_step_two_sgd_steps_match_reference_float64():
     import jax
 
     from jaxshift import state_dict
-    from jaxshift.train import make_train_step
+    from jaxshift.steps import make_train_step
 
     root = shared_path("fixtures", "shiftgcn", "V15_M1_K50_T32")
     reference = np.load(root / "sgd_2_steps_f64.npz")

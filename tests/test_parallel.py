@@ -28,7 +28,7 @@ SCRIPT = textwrap.dedent(
     from jaxshift import model
     from jaxshift.optim import OptimConfig, make_sgd, trainable_names
     from jaxshift.parallel import ParallelConfig, make_data_parallel, to_host
-    from jaxshift.train import make_train_step
+    from jaxshift.steps import make_train_step
 
     assert len(jax.devices()) == 2, jax.devices()
     config = model.ModelConfig(num_classes=3, num_joints=12)

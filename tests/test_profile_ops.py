@@ -10,7 +10,7 @@ import pytest
 
 from experiments import profile_ops
 from experiments.benchmark import Case, eval_call
-from jaxshift import nn, shift, train
+from jaxshift import nn, shift, steps
 
 HLO = """HloModule jit_example, entry_computation_layout={(f32[4,8]{1,0})->f32[4]{0}}
 
@@ -108,7 +108,7 @@ def test_replaced_parts_take_effect_and_are_restored() -> None:
         with profile_ops.replaced([part]):
             ablated, _ = eval_call(case, 2)
             assert not np.allclose(np.asarray(ablated()), logits), part
-            assert train.make_train_step.cache_info().currsize == 0
+            assert steps.make_train_step.cache_info().currsize == 0
     assert (nn.batch_norm, shift.temporal_shift, shift.spatial_shift) == originals
     restored, _ = eval_call(case, 2)
     np.testing.assert_array_equal(np.asarray(restored()), logits)

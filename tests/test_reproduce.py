@@ -17,7 +17,7 @@ import pytest
 from experiments import fusion_search, reproduce, thesis
 from jaxshift.config import ConfigError, build
 from jaxshift.evaluate import Scores
-from jaxshift.train import load_train_config
+from jaxshift.train_config import load_train_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

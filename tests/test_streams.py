@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxshift import checkpoint, model, train
+from jaxshift import checkpoint, model, train, train_config
 from jaxshift.config import ConfigError, build
 from jaxshift.data import DataConfig, DataError, load_training_data
 from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
@@ -133,7 +133,7 @@ def _write_dataset(path, layout: str = "hand", persons: int = 1, absent_second: 
 def test_data_stream_option_is_validated(tmp_path):
     assert DataConfig(path="x.h5").stream == "joint"
     with pytest.raises(ConfigError, match="field 'data.stream': expected one of 'joint', 'bone'"):
-        build(train.TrainConfig, {"data": {"path": "x.h5", "stream": "bones"}})
+        build(train_config.TrainConfig, {"data": {"path": "x.h5", "stream": "bones"}})
     with pytest.raises(ValueError, match="stream must be one of"):
         DataConfig(path="x.h5", stream="velocity")  # type: ignore[arg-type]
     from jaxshift.data import load_subset
@@ -159,14 +159,14 @@ def test_loading_a_stream_changes_the_inputs_and_keeps_absent_persons_zero(tmp_p
 def test_a_thesis_joint_group_trains_on_bones(tmp_path):
     """The hand groups' layouts have their own bones: a left_hand group dataset reads as bones."""
     path = _write_dataset(tmp_path / "left.h5", layout="left_hand")
-    config = build(train.TrainConfig, {"data": {"path": str(path), "batch_size": 2, "stream": "bone"},
+    config = build(train_config.TrainConfig, {"data": {"path": str(path), "batch_size": 2, "stream": "bone"},
                                        "epochs": 1, "progress": False})
-    prepared = train._prepare(config, tmp_path / "run", resume=False)
+    prepared = train.prepare(config, tmp_path / "run", resume=False)
     _, joints, _ = load_training_data(dataclasses.replace(config.data, stream="joint"))
     wrist, thumb = 0, get_layout("left_hand").index("left_hand_thumb_mcp")
     np.testing.assert_allclose(prepared.train.x[..., thumb, :], joints.x[..., thumb, :] - joints.x[..., wrist, :])
     assert np.all(prepared.train.x[..., wrist, :] == 0)
-    meta = train._meta(prepared, epoch=1, step=3, val={})
+    meta = train.checkpoint_meta(prepared, epoch=1, step=3, val={})
     assert meta["stream"] == "bone" and meta["train_config"]["data"]["stream"] == "bone"
     # The checkpoint the run writes with that meta reads back as a bone network.
     saved = checkpoint.save(tmp_path / "bone.ckpt", params=prepared.params, state=prepared.state, meta=meta)
@@ -227,7 +227,7 @@ def test_every_shipped_experiment_config_loads():
     folder = Path(__file__).resolve().parents[1] / "experiments" / "configs"
     kinds = {"fusion": fusion_search.FusionSearchConfig, "reproduce": reproduce.ReproduceConfig,
              "partial": partial.PartialConfig}
-    loaded = {path.stem: load_yaml(kinds.get(path.stem.split("_")[0], train.TrainConfig), path)
+    loaded = {path.stem: load_yaml(kinds.get(path.stem.split("_")[0], train_config.TrainConfig), path)
               for path in sorted(folder.glob("*.yaml"))}
     streams = {name: loaded[f"nw_ucla_{name}"] for name in INPUT_STREAMS}
     assert {name: config.data.stream for name, config in streams.items()} == {name: name for name in INPUT_STREAMS}

@@ -14,10 +14,11 @@ import jax
 import numpy as np
 import pytest
 
-from jaxshift import checkpoint, model, train
+from jaxshift import checkpoint, model, run_folder, train
 from jaxshift.config import ConfigError, build
 from jaxshift.dataset import DatasetInfo, make_sequence, write_dataset
-from jaxshift.train import TrainConfig, TrainingDiverged, TrainingError, fit, load_train_config
+from jaxshift.train import fit
+from jaxshift.train_config import TrainConfig, TrainingDiverged, TrainingError, load_train_config
 from jaxshift.tree import flatten
 
 pytestmark = pytest.mark.heavy  # compiles the network and trains (tiny shapes, one compilation shared)
@@ -152,7 +153,7 @@ def test_resume_after_interruption_matches_uninterrupted(world, reference_run, m
     def interrupting_iterate(*args, **kwargs):
         for batch in real_iterate(*args, **kwargs):
             calls["count"] += 1
-            if calls["count"] == 5:  # epoch 2, batch 2: after epoch 1's eval batches were drawn too
+            if calls["count"] == 5:  # epoch 2, batch 2 (evaluation draws its batches in jaxshift.steps)
                 raise KeyboardInterrupt
             yield batch
 
@@ -185,13 +186,13 @@ def test_resume_cleans_what_a_kill_left(world, reference_run, tmp_path, monkeypa
     (run_dir / ".last.ckpt.0123abcd.partial.ckpt").write_bytes(b"x" * 2**20)
     (run_dir / ".best.ckpt.k2j_9x0q.ckpt").write_bytes(b"x" * 2**19)
     written = []
-    real_atomic_write = train.atomic_write
+    real_atomic_write = run_folder.atomic_write
 
     def recording_atomic_write(path):
         written.append(Path(path).name)
         return real_atomic_write(path)
 
-    monkeypatch.setattr(train, "atomic_write", recording_atomic_write)
+    monkeypatch.setattr(run_folder, "atomic_write", recording_atomic_write)
     capfd.readouterr()
     fit(make_config(world), run_dir, resume=True)  # the run is complete: nothing trains
     stderr = capfd.readouterr().err
