@@ -21,6 +21,7 @@ from typing import Any, Sequence
 from jaxshift.checkpoint import CheckpointError
 from jaxshift.config import ConfigError, parse_override
 from jaxshift.dataset import DatasetError
+from jaxshift.run_folder import read_metrics
 from jaxshift.train import fit
 from jaxshift.train_config import NETWORK_BLOCKS, TrainingError, load_train_config
 
@@ -77,7 +78,7 @@ def sweep(config_path: str, overrides: list[str], depths: list[int], run_root: P
 
 
 def _best_val(metrics_path: Path) -> dict[str, Any]:
-    records = [json.loads(line) for line in metrics_path.read_text().splitlines() if line.strip()]
+    records, _ = read_metrics(metrics_path)
     best = [record for record in records if record.get("is_best")]
     return best[-1] if best else {}
 

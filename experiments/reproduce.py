@@ -288,7 +288,9 @@ def _partial(stage: PartialStage, raw: Path, out_dir: Path) -> dict[str, Any]:
 
 def _pretrain_result(run_: dict[str, Any]) -> dict[str, Any]:
     summary = run_["summary"]
-    records = [json.loads(line) for line in (Path(run_["run_dir"]) / "metrics.jsonl").read_text().splitlines() if line]
+    from jaxshift.run_folder import read_metrics
+
+    records, _ = read_metrics(Path(run_["run_dir"]) / "metrics.jsonl")
     best = next(record for record in records if record["epoch"] == summary["best_epoch"])
     return {
         "top1": best["val_top1"], "top5": best.get("val_top5"), "num_samples": summary["val_samples"],

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import csv
 import importlib
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Sequence
 
 import numpy as np
+
+from jaxshift.run_folder import read_metrics
 
 MATPLOTLIB_NOTICE = "matplotlib is not installed: confusion-matrix PNGs skipped, CSVs written (pip install 'jaxshift[plots]')"
 CURVES_NOTICE = "matplotlib is not installed: learning-curve PNG skipped, metrics.jsonl has the numbers (pip install 'jaxshift[plots]')"
@@ -120,26 +121,11 @@ _CURVES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
 )
 
 
-def read_metrics_jsonl(path: str | Path) -> list[dict]:
-    """The epoch records of a run's ``metrics.jsonl``; a line that is not JSON is an error naming it."""
-    path = Path(path)
-    records = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path}:{number}: not a JSON line ({error.msg})") from None
-        if "epoch" not in records[-1]:
-            raise ValueError(f"{path}:{number}: an epoch record needs an 'epoch' key")
-    return records
-
-
 def plot_learning_curves(metrics_path: str | Path, path: str | Path, *, title: str = "") -> Path | None:
     """Loss and top-1 per epoch (train and validation) from ``metrics_path`` (a run's metrics.jsonl)
-    as a two-panel PNG at ``path``; None when matplotlib is missing."""
-    records = read_metrics_jsonl(metrics_path)
+    as a two-panel PNG at ``path``; None when matplotlib is missing. The records are read by
+    :func:`jaxshift.run_folder.read_metrics` (an incomplete last line, left by a kill, is left out)."""
+    records, _ = read_metrics(metrics_path)
     if not records:
         raise ValueError(f"{metrics_path}: no epoch records to plot")
     plt = _pyplot()
@@ -172,7 +158,7 @@ def save_learning_curves(run_dir: str | Path, *, notice_stream: IO[str] | None =
     when matplotlib is missing. None as well when the run has no epoch records yet."""
     run_dir = Path(run_dir)
     metrics_path = run_dir / "metrics.jsonl"
-    if not metrics_path.exists() or not read_metrics_jsonl(metrics_path):
+    if not metrics_path.exists() or not read_metrics(metrics_path)[0]:
         return None
     png = plot_learning_curves(metrics_path, run_dir / "learning_curves.png", title=run_dir.name)
     if png is None:

@@ -20,6 +20,7 @@ from jaxshift.evaluate import (
     write_metrics_json,
     write_scores_csv,
 )
+from jaxshift.train_config import TrainingError
 
 CLASSES = ("A", "B", "C", "D")
 
@@ -234,9 +235,8 @@ def test_learning_curves_refuse_a_broken_metrics_file(tmp_path) -> None:
     run = _metrics_run(tmp_path)
     with (run / "metrics.jsonl").open("a") as handle:
         handle.write("{not json\n")
-    with pytest.raises(ValueError, match=r"metrics.jsonl:4: not a JSON line"):
-        plots.read_metrics_jsonl(run / "metrics.jsonl")
-    assert [record["epoch"] for record in plots.read_metrics_jsonl(_metrics_run(tmp_path / "b", 2) / "metrics.jsonl")] == [1, 2]
+    with pytest.raises(TrainingError, match=r"metrics.jsonl:4: not a JSON line"):
+        plots.save_learning_curves(run)
 
 
 def test_training_entry_points_draw_the_curves(tmp_path, monkeypatch, capsys) -> None:
