@@ -283,7 +283,9 @@ ENSEMBLE_CASES: tuple[Case, ...] = (
 )
 
 
-def _ensemble_networks(seed: int) -> dict[str, realtime.Network]:
+def ensemble_networks(seed: int) -> dict[str, realtime.Network]:
+    """The body, left-hand and right-hand networks of the latency benchmark (ENSEMBLE_CASES), with
+    trained-like shift positions, from ``seed``."""
     networks = {}
     for index, (name, case) in enumerate(zip(realtime.MEMBERS, ENSEMBLE_CASES)):
         config = _config(case)
@@ -303,7 +305,7 @@ def measure_ensemble(repeats: int, seed: int = 0) -> list[Measurement]:
     decision out; prepared, constant-folded networks spread over the CPU devices. Then the same
     programs one after another (:func:`measure_programs_serial`), unpinned and, where threads can be
     pinned (Linux), on one core: the work a decision has to spread over the cores."""
-    networks = _ensemble_networks(seed)
+    networks = ensemble_networks(seed)
     class_names = [f"class{index}" for index in range(ENSEMBLE_CASES[0].num_classes - 1)] + ["REST"]
     before = _host()
     start = time.perf_counter()
@@ -394,7 +396,7 @@ def measure_programs_serial(decider: realtime.EnsembleDecider, windows: dict[str
 
 def measure_ensemble_plain(repeats: int, seed: int = 0) -> Measurement:
     """The same three networks as one jitted call with parameters as arguments, on one device (the baseline)."""
-    networks = _ensemble_networks(seed)
+    networks = ensemble_networks(seed)
     members = [networks[name] for name in realtime.MEMBERS]
     windows = tuple(_inputs(case, 1, seed + index)[0] for index, case in enumerate(ENSEMBLE_CASES))
     weights = jnp.full((len(members),), 1.0 / len(members), jnp.float32)
@@ -564,7 +566,7 @@ def measure_stream(repeats: int, seed: int = 0) -> Measurement:
     class_names = tuple(f"class{index}" for index in range(STREAM_CASE.num_classes - 1)) + ("REST",)
     groups = {"body": "body", "left": "left_hand", "right": "right_hand"}
     networks = {groups[name]: realtime.Network(network.config, network.params, network.state, class_names, groups[name])
-                for name, network in _ensemble_networks(seed).items()}
+                for name, network in ensemble_networks(seed).items()}
     config = build(RecognitionConfig, {
         "networks": {group: f"{group}.ckpt" for group in networks}, "preprocess": {"num_frames": STREAM_CASE.frames},
         "window": {"frames": STREAM_CASE.frames}, "combine": "body_left_right", "body_left_right": {}})

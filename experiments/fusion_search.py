@@ -419,7 +419,8 @@ def fusion_report(scores: dict[str, Scores], config: FusionSearchConfig,
 # Writing
 
 
-def _pct(value: float | None) -> str:
+def percent_text(value: float | None) -> str:
+    """A percentage for a Markdown table: two decimals, or a dash when there is none (None or NaN)."""
     return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{value:.2f}"
 
 
@@ -445,8 +446,8 @@ def markdown_table(rows: Sequence[dict[str, Any]], k: int) -> list[str]:
         thesis_numbers = row.get("thesis") or [None, None]
         model = row["model"] + (" (weights tuned here)" if row.get("tuned_on_these_samples") else "")
         lines.append(
-            f"| {model} | {_weights_text(row.get('weights'))} | {_pct(row['top1'])} | {_pct(row[f'top{k}'])} | "
-            f"{row['num_samples']} | {row.get('samples', '')} | {_pct(thesis_numbers[0])} | {_pct(thesis_numbers[1])} |"
+            f"| {model} | {_weights_text(row.get('weights'))} | {percent_text(row['top1'])} | {percent_text(row[f'top{k}'])} | "
+            f"{row['num_samples']} | {row.get('samples', '')} | {percent_text(thesis_numbers[0])} | {percent_text(thesis_numbers[1])} |"
         )
     return lines
 
@@ -458,8 +459,8 @@ def ensemble_table(rows: Sequence[dict[str, Any]], k: int) -> list[str]:
         origin = row.get("weights_from") or ("configured" if row.get("weights") else "")
         model = row["model"] + (" (weights tuned here)" if row.get("tuned_on_these_samples") else "")
         lines.append(
-            f"| {model} | {_weights_text(row.get('weights'))} | {origin} | {_pct(row['top1'])} | "
-            f"{_pct(row[f'top{k}'])} | {row['num_samples']} | {row.get('samples', '')} |"
+            f"| {model} | {_weights_text(row.get('weights'))} | {origin} | {percent_text(row['top1'])} | "
+            f"{percent_text(row[f'top{k}'])} | {row['num_samples']} | {row.get('samples', '')} |"
         )
     return lines
 

@@ -40,7 +40,7 @@ import numpy as np
 from data_tools.build import BuildConfig, SourceConfig, build_datasets
 from data_tools.corrupt import CorruptConfig, corrupt, summary_path
 from data_tools.splits import SplitConfig, apply_split
-from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, _pct, dataset_coverage
+from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, dataset_coverage, percent_text
 from jaxshift import coverage_fusion, fusion, hand_rule
 from jaxshift.config import ConfigError, build, load_yaml, merge, parse_overrides, read_yaml, to_dict
 from jaxshift.dataset import META_FIELDS, open_dataset
@@ -382,8 +382,8 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2) -> list[s
         detail = report["methods"][row["method"]]
         fused = detail["fusion"] + (" (weights tuned here)" if detail.get("searched") else "")
         lines.append(
-            f"| {row['method']} | {fused} | {_pct(row['coverage'])} | {_pct(row['top1_all'])} | "
-            f"{_pct(row['top1_decided'])} | {_pct(row['coverage_kept'])} | {_pct(row['top1_kept'])} | "
+            f"| {row['method']} | {fused} | {percent_text(row['coverage'])} | {percent_text(row['top1_all'])} | "
+            f"{percent_text(row['top1_decided'])} | {percent_text(row['coverage_kept'])} | {percent_text(row['top1_kept'])} | "
             f"{row['decided']} / {row['sequences']} |"
         )
     lines.append("")
@@ -392,7 +392,7 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2) -> list[s
               "| Method | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
     for row in rows:
         shares = report["methods"][row["method"]]["group_coverage"]
-        lines.append(f"| {row['method']} | " + " | ".join(_pct(shares[g]) for g in groups) + " |")
+        lines.append(f"| {row['method']} | " + " | ".join(percent_text(shares[g]) for g in groups) + " |")
     lines.append("")
     if "corrupt" in report:
         worst = sorted(report["corrupt"]["missing_percent_per_joint"].items(), key=lambda item: -item[1]["output"])[:5]

@@ -240,7 +240,7 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
 
     # Table 6.3 from the trainer's own evaluation of the best epoch on the test split (same top-k
     # tie rule as jaxshift.evaluate), which spares five more compilations of a scoring function.
-    report["table_6_3"] = {group: _pretrain_result(pretrained[group]) for group in groups}
+    report["table_6_3"] = {group: pretrain_result(pretrained[group]) for group in groups}
     with log.step("score fine-tuned networks and fuse"):
         scores = {group: _score(finetuned[group], group) for group in groups}
         # A real fusion_search config: `python -m experiments.fusion_search OUT/fusion/fusion.yaml`
@@ -258,7 +258,7 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
         (out / "fusion" / "fusion.yaml").write_text(yaml.safe_dump(fusion_dict, sort_keys=False))
         fusion = fusion_search.fusion_report(scores, fusion_config)
         fusion_data = fusion_search.write_outputs(fusion, scores, out / "fusion")
-    report["table_6_5"] = {group: _hyper_parameters(finetuned[group]) for group in groups}
+    report["table_6_5"] = {group: hyper_parameters(finetuned[group]) for group in groups}
     report["training"] = {
         "pretrain": {g: run_["summary"] for g, run_ in pretrained.items()},
         "finetune": {g: run_["summary"] for g, run_ in finetuned.items()},
@@ -266,14 +266,14 @@ def run(config: ReproduceConfig, preset_path: Path, out: Path, *, resume: bool =
     report["fusion"] = fusion_data
     if config.partial is not None:
         with log.step("partial skeletons (experiments.partial)"):
-            report["partial"] = _partial(config.partial, hrc_raw, out / "partial")
+            report["partial"] = partial_result(config.partial, hrc_raw, out / "partial")
     report["seconds"] = dict(log.seconds) | {"total": time.perf_counter() - log.started}
     (out / "report.json").write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n")
     (out / "report.md").write_text("\n".join(report_markdown(report)) + "\n")
     return report
 
 
-def _partial(stage: PartialStage, raw: Path, out_dir: Path) -> dict[str, Any]:
+def partial_result(stage: PartialStage, raw: Path, out_dir: Path) -> dict[str, Any]:
     """The partial-skeleton table on the preset's raw HRC world; finished builds and runs are reused."""
     from experiments import partial
     from jaxshift.config import read_yaml
@@ -286,7 +286,8 @@ def _partial(stage: PartialStage, raw: Path, out_dir: Path) -> dict[str, Any]:
     return partial.run(spec, base=Path("/"), show_progress=False)
 
 
-def _pretrain_result(run_: dict[str, Any]) -> dict[str, Any]:
+def pretrain_result(run_: dict[str, Any]) -> dict[str, Any]:
+    """Table 6.3's row of one pre-training run: the validation top-1/top-5 of its best epoch."""
     summary = run_["summary"]
     from jaxshift.run_folder import read_metrics
 
@@ -298,7 +299,8 @@ def _pretrain_result(run_: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _hyper_parameters(run_: dict[str, Any]) -> dict[str, Any]:
+def hyper_parameters(run_: dict[str, Any]) -> dict[str, Any]:
+    """Table 6.5's row of one fine-tuning run (its resolved config and summary)."""
     config, summary = run_["config"], run_["summary"]
     transfer = config.get("transfer") or {}
     return {

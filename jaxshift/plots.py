@@ -45,7 +45,7 @@ def _checked(confusion: np.ndarray, class_names: Sequence[str]) -> np.ndarray:
     return confusion
 
 
-def _pyplot():
+def pyplot():
     """matplotlib.pyplot with a file-only backend, or None when matplotlib is missing."""
     try:
         matplotlib = importlib.import_module("matplotlib")
@@ -60,7 +60,7 @@ def plot_confusion_png(
 ) -> Path | None:
     """Row-normalised confusion matrix with counts in the cells; None when matplotlib is missing."""
     confusion = _checked(confusion, class_names)
-    plt = _pyplot()
+    plt = pyplot()
     if plt is None:
         return None
     path = Path(path)
@@ -128,7 +128,7 @@ def plot_learning_curves(metrics_path: str | Path, path: str | Path, *, title: s
     records, _ = read_metrics(metrics_path)
     if not records:
         raise ValueError(f"{metrics_path}: no epoch records to plot")
-    plt = _pyplot()
+    plt = pyplot()
     if plt is None:
         return None
     path = Path(path)

@@ -107,11 +107,11 @@ def test_threads_pinned_covers_every_thread_and_restores_it() -> None:
 
 
 def test_serial_programs_are_measured_per_program_and_reported() -> None:
-    from test_realtime import _split_decider, _windows
+    from test_realtime import random_windows, split_decider
 
-    decider = _split_decider()
+    decider = split_decider()
     modes = [False, True] if benchmark.can_pin_threads() else [False]
-    measured = [benchmark.measure_programs_serial(decider, _windows(6), 3, TINY, 0.01, one_core=one_core)
+    measured = [benchmark.measure_programs_serial(decider, random_windows(6), 3, TINY, 0.01, one_core=one_core)
                 for one_core in modes]
     for m in measured:
         assert m.repeats == 3 and m.batch_size == 1

@@ -223,7 +223,7 @@ def test_learning_curves_png_with_matplotlib(tmp_path) -> None:
 
 
 def test_learning_curves_without_matplotlib_one_notice(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(plots, "_pyplot", lambda: None)
+    monkeypatch.setattr(plots, "pyplot", lambda: None)
     run = _metrics_run(tmp_path)
     notices = io.StringIO()
     assert plots.save_learning_curves(run, notice_stream=notices) is None

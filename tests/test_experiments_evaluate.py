@@ -83,12 +83,12 @@ def test_evaluate_writes_every_file_with_hand_checked_numbers(world, capsys):
     markdown = (out / "per_class.md").read_text()
     assert "Input stream `bone_motion`, 5 samples" in markdown and "| class | support | precision % |" in markdown
     assert f"top-1 {100 * hits / 5:.2f}%" in printed and "[bone_motion]" in printed
-    if plots._pyplot() is not None:
+    if plots.pyplot() is not None:
         assert "confusion.png" in names and (out / "confusion.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_evaluate_without_matplotlib_says_why_and_defaults_next_to_the_checkpoint(world, monkeypatch, capsys):
-    monkeypatch.setattr(plots, "_pyplot", lambda: None)
+    monkeypatch.setattr(plots, "pyplot", lambda: None)
     assert cli.main([str(world["checkpoint"]), str(world["dataset"]), "--batch-size", "2"]) == 0
     out = world["checkpoint"].parent / "evaluate" / "hand"
     assert not (out / "confusion.png").exists() and (out / "confusion.csv").exists()

@@ -152,7 +152,7 @@ def _row(best: int, second: int | None = None) -> list[float]:
     return [value / total for value in row]
 
 
-def _hand_rule_world() -> tuple[Scores, Scores, Scores, dict[str, str]]:
+def hand_rule_world() -> tuple[Scores, Scores, Scores, dict[str, str]]:
     """One sample per branch. Labels are all PICK (0) unless noted.
 
     body predicts via _row; a hand row is given only where that hand is valid.
@@ -186,7 +186,7 @@ def _hand_rule_world() -> tuple[Scores, Scores, Scores, dict[str, str]]:
 
 
 def test_algorithm1_sorts_every_branch() -> None:
-    body, left, right, expected = _hand_rule_world()
+    body, left, right, expected = hand_rule_world()
     cases = hand_rule.hand_rule_cases(body, left, right)
     assert "no-hand" not in cases.sample_ids.tolist()  # default: the thesis's extended set
     assert cases.excluded == {"hand_valid_without_body": 1, "no_hand_valid": 1}
@@ -199,7 +199,7 @@ def test_algorithm1_sorts_every_branch() -> None:
 
 
 def test_algorithm1_fuses_each_branch_with_its_weights() -> None:
-    body, left, right, _ = _hand_rule_world()
+    body, left, right, _ = hand_rule_world()
     weights = HandRuleWeights()
     fused = hand_rule.hand_rule_fuse(hand_rule.hand_rule_cases(body, left, right, no_hand_valid="body"), weights)
     b, lh, rh = (dict(zip(s.sample_ids.tolist(), s.scores)) for s in (body, left, right))
@@ -227,7 +227,7 @@ def test_algorithm1_fuses_each_branch_with_its_weights() -> None:
 
 
 def test_algorithm1_refuses_unknown_rest_class_and_label_mismatch() -> None:
-    body, left, right, _ = _hand_rule_world()
+    body, left, right, _ = hand_rule_world()
     with pytest.raises(FusionError, match="rest class 'IDLE' is not a class of 'body'"):
         hand_rule.hand_rule_cases(body, left, right, rest_class="IDLE")
     wrong = Scores(right.sample_ids, (right.labels + 1) % 4, right.scores, CLASSES, "right")

@@ -78,7 +78,7 @@ def test_the_protocol_reports_each_methods_coverage_exactly(world: Path) -> None
     # The first run goes through experiments.reproduce's hook, which sets raw and out_dir itself.
     spec = to_dict(_config(world)) | {"raw": "elsewhere.h5", "out_dir": "elsewhere", "train": str(world / "train.yaml")}
     (world / "partial.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
-    report = reproduce._partial(reproduce.PartialStage(str(world / "partial.yaml")), world / "raw.h5", world / "out")
+    report = reproduce.partial_result(reproduce.PartialStage(str(world / "partial.yaml")), world / "raw.h5", world / "out")
     rows = {row["method"]: row for row in report["rows"]}
     assert {name: row["decided"] for name, row in rows.items()} == {
         "discard": 2, "gap_filling": 3, "mask_aware": 4, "generalised_fusion": 4}

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from jaxshift import hand_rule, model, realtime, tuning
-from test_fusion import CLASSES, REST, _hand_rule_world
+from test_fusion import CLASSES, REST, hand_rule_world
 
 FRAMES = 8
 JOINTS = {"body": 5, "left": 4, "right": 4}
@@ -41,7 +41,8 @@ def _trained_like(params: dict, seed: int) -> dict:
 
 
 @lru_cache(maxsize=None)
-def _networks() -> dict[str, realtime.Network]:
+def tiny_networks() -> dict[str, realtime.Network]:
+    """One small network per JOINTS member, with trained-like shift positions (shared with test_benchmark)."""
     networks = {}
     for seed, (name, joints) in enumerate(JOINTS.items()):
         config = model.ModelConfig(num_classes=len(CLASSES), num_joints=joints)
@@ -53,17 +54,17 @@ def _networks() -> dict[str, realtime.Network]:
 @lru_cache(maxsize=None)
 def _decider() -> realtime.EnsembleDecider:
     # The helper threads keep their priority here: the test process goes on to other work.
-    return realtime.EnsembleDecider(_networks(), frames=FRAMES, class_names=CLASSES)  # the default: no tuning
+    return realtime.EnsembleDecider(tiny_networks(), frames=FRAMES, class_names=CLASSES)  # the default: no tuning
 
 
-def _windows(seed: int) -> dict[str, np.ndarray]:
+def random_windows(seed: int) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     return {name: rng.normal(size=(FRAMES, joints, 3)).astype(np.float32) for name, joints in JOINTS.items()}
 
 
 def assert_scores_equal_the_eval_forward(decider: realtime.EnsembleDecider, windows: dict[str, np.ndarray]) -> None:
     got = decider.scores(windows)
-    for name, network in _networks().items():
+    for name, network in tiny_networks().items():
         logits, _ = model.apply(network.config, network.params, network.state, jnp.asarray(windows[name])[None, None],
                                 train=False)
         want = np.asarray(jax.nn.softmax(logits[0]))
@@ -71,7 +72,7 @@ def assert_scores_equal_the_eval_forward(decider: realtime.EnsembleDecider, wind
 
 
 def test_decider_scores_equal_the_eval_forward() -> None:
-    assert_scores_equal_the_eval_forward(_decider(), _windows(0))
+    assert_scores_equal_the_eval_forward(_decider(), random_windows(0))
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_getscheduler") or not os.path.isdir("/proc/self/task"),
@@ -89,10 +90,10 @@ def test_decider_with_one_device_per_core(devices: int) -> None:
     code = (
         f"from jaxshift import tuning; assert tuning.configure(cpu_devices={devices}).applied\n"
         "import os, test_realtime as t\n"
-        "decider = t.realtime.EnsembleDecider(t._networks(), frames=t.FRAMES, class_names=t.CLASSES,\n"
+        "decider = t.realtime.EnsembleDecider(t.tiny_networks(), frames=t.FRAMES, class_names=t.CLASSES,\n"
         "                                     idle_helper_threads=True)\n"
         "print([(label, str(device)) for label, device in decider.stages])\n"
-        "t.assert_scores_equal_the_eval_forward(decider, t._windows(3))\n"
+        "t.assert_scores_equal_the_eval_forward(decider, t.random_windows(3))\n"
         "helpers = [int(tid) for tid in os.listdir('/proc/self/task')\n"
         "           if 'XLAEigen' in open(f'/proc/self/task/{tid}/comm').read()]\n"
         "assert decider.idled_helper_threads == len(helpers) > 0, (decider.idled_helper_threads, helpers)\n"
@@ -106,14 +107,14 @@ def test_decider_with_one_device_per_core(devices: int) -> None:
     if devices == 3:
         assert stages == "[('body', 'cpu:0'), ('left', 'cpu:1'), ('right', 'cpu:2')]"
     else:  # the left hand split: its head and the right hand on one device, body and its tail on the other
-        blocks = realtime.plan_split(realtime.member_costs(_networks(), FRAMES)).blocks
+        blocks = realtime.plan_split(realtime.member_costs(tiny_networks(), FRAMES)).blocks
         assert stages == (f"[('left[:{blocks}]', 'cpu:1'), ('body', 'cpu:0'), ('right', 'cpu:1'), "
                           f"('left[{blocks}:]', 'cpu:0')]")
 
 
 def test_stages_run_one_by_one_give_the_decision_scores() -> None:
     decider = _decider()
-    windows = _windows(4)
+    windows = random_windows(4)
     scores, seconds = decider.stage_seconds(windows)
     assert list(seconds) == [label for label, _ in decider.stages] and min(seconds.values()) > 0
     want = decider.scores(windows)
@@ -122,21 +123,21 @@ def test_stages_run_one_by_one_give_the_decision_scores() -> None:
 
 
 @lru_cache(maxsize=None)
-def _split_decider() -> realtime.EnsembleDecider:
+def split_decider() -> realtime.EnsembleDecider:
     # Two entries of the one device: the two-stream plan, each stream on the same device here.
     device = jax.devices("cpu")[0]
-    return realtime.EnsembleDecider(_networks(), frames=FRAMES, class_names=CLASSES, devices=[device, device],
+    return realtime.EnsembleDecider(tiny_networks(), frames=FRAMES, class_names=CLASSES, devices=[device, device],
                                     idle_helper_threads=False)
 
 
 def test_two_devices_split_one_network_between_the_streams() -> None:
-    decider = _split_decider()
+    decider = split_decider()
     plan = decider.split
     assert plan is not None and (plan.first, plan.split, plan.last) == ("body", "left", "right")
     assert [label for label, _ in decider.stages] == [f"left[:{plan.blocks}]", "body", "right", f"left[{plan.blocks}:]"]
-    assert_scores_equal_the_eval_forward(decider, _windows(5))
-    scores, _ = decider.stage_seconds(_windows(5))
-    for name, value in decider.scores(_windows(5)).items():
+    assert_scores_equal_the_eval_forward(decider, random_windows(5))
+    scores, _ = decider.stage_seconds(random_windows(5))
+    for name, value in decider.scores(random_windows(5)).items():
         np.testing.assert_array_equal(scores[name], value, err_msg=name)
 
 
@@ -148,9 +149,9 @@ def test_plan_split_balances_the_two_streams() -> None:
     assert realtime.plan_split(costs) == realtime.SplitPlan("body", "right", "left", 1)
     # The benchmark's networks (body V15, hands V12, T=32, by multiply-adds): the split hand's first
     # eight blocks go to the other stream.
-    from experiments.benchmark import _ensemble_networks
+    from experiments.benchmark import ensemble_networks
 
-    plan = realtime.plan_split(realtime.member_costs(_ensemble_networks(0), 32))
+    plan = realtime.plan_split(realtime.member_costs(ensemble_networks(0), 32))
     assert plan == realtime.SplitPlan("body", "left", "right", 8)
     with pytest.raises(ValueError, match="needs the costs of"):
         realtime.plan_split({"body": (1.0,), "left": (1.0,)})
@@ -158,7 +159,7 @@ def test_plan_split_balances_the_two_streams() -> None:
 
 def test_decision_applies_algorithm1_like_the_batch_fusion() -> None:
     decider = _decider()
-    windows = _windows(1)
+    windows = random_windows(1)
     both = decider(windows)
     assert both.case.startswith("both_valid/") and set(both.scores) == {"body", "left", "right"}
     only_left = decider(windows, right_valid=False)
@@ -168,7 +169,7 @@ def test_decision_applies_algorithm1_like_the_batch_fusion() -> None:
     np.testing.assert_array_equal(neither.fused, neither.scores["body"])
     assert neither.class_name == CLASSES[int(np.argmax(neither.scores["body"]))]
     # Every branch of Algorithm 1, one sample each, against hand_rule_fuse.
-    body, left, right, expected = _hand_rule_world()
+    body, left, right, expected = hand_rule_world()
     batch = hand_rule.hand_rule_fuse(hand_rule.hand_rule_cases(body, left, right, no_hand_valid="body"))
     for sample_id, want in zip(batch.sample_ids.tolist(), batch.scores):
         scores = {"body": body.select([sample_id]).scores[0]}
@@ -192,12 +193,12 @@ def test_assign_devices_balances_longest_first() -> None:
 
 def test_decider_input_errors_name_the_member_and_shape() -> None:
     decider = _decider()
-    windows = _windows(2)
+    windows = random_windows(2)
     with pytest.raises(ValueError, match=r"window 'left' has shape \(1, 7, 4, 3\); expected \(M, T, V, C\) = \(1, 8, 4, 3\)"):
         decider({**windows, "left": windows["left"][:7]})
     with pytest.raises(ValueError, match=r"no window given for \['right'\]"):
         decider({"body": windows["body"], "left": windows["left"]})
-    networks = _networks()
+    networks = tiny_networks()
     with pytest.raises(ValueError, match="needs networks"):
         realtime.EnsembleDecider({"body": networks["body"]}, frames=FRAMES, class_names=CLASSES)
     with pytest.raises(ValueError, match="rest class 'IDLE'"):
@@ -232,7 +233,7 @@ def test_cpu_devices_requested_before_jax_gives_that_many_devices() -> None:
 def test_networks_load_from_checkpoints_and_mismatches_are_refused(tmp_path) -> None:
     from jaxshift import checkpoint
 
-    networks = _networks()
+    networks = tiny_networks()
     paths = {}
     for name, network in networks.items():
         layout = realtime.MEMBER_LAYOUTS[name]

@@ -24,7 +24,7 @@ from experiments import recognize
 from jaxshift import stream
 from jaxshift.config import to_dict
 from jaxshift.skeleton import OPENPOSE_HAND_POINTS, get_layout
-from test_stream import PREPROCESS, WINDOW, _save_network, recording
+from test_stream import PREPROCESS, WINDOW, save_network, recording
 
 ROOT = Path(__file__).resolve().parents[1]
 WHOLEBODY = get_layout("wholebody")
@@ -37,7 +37,7 @@ SERVER_TIMEOUT = 240  # seconds for the server subprocess to import JAX and comp
 def _config_file(tmp: str) -> Path:
     """A single-network (body) recognition config and its checkpoint under ``tmp``."""
     folder = Path(tmp)
-    checkpoint = _save_network(folder / "body.ckpt", "body", seed=0)
+    checkpoint = save_network(folder / "body.ckpt", "body", seed=0)
     data = {"networks": {"body": str(checkpoint)}, "preprocess": to_dict(PREPROCESS), "window": {"frames": WINDOW}}
     path = folder / "recognition.yaml"
     path.write_text(yaml.safe_dump(data))

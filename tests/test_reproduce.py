@@ -96,8 +96,8 @@ def test_report_has_every_chapter_6_table_with_thesis_numbers(tmp_path) -> None:
         "command": "python -m experiments.reproduce --preset quick",
         "machine": {"platform": "test", "cpus": 2, "jax": "0"},
         "quality_pretrain": quality, "quality_hrc": quality,
-        "table_6_3": {g: reproduce._pretrain_result(r) for g, r in runs.items()},
-        "table_6_5": {g: reproduce._hyper_parameters(r) for g, r in runs.items()},
+        "table_6_3": {g: reproduce.pretrain_result(r) for g, r in runs.items()},
+        "table_6_5": {g: reproduce.hyper_parameters(r) for g, r in runs.items()},
         "fusion": fusion_data,
         "seconds": {"synthesize": 1.0, "total": 2.0},
     }

@@ -47,7 +47,9 @@ def recording(num_frames: int = 40, seed: int = 0) -> tuple[np.ndarray, np.ndarr
     return joints, mask, frame_time
 
 
-def _save_network(path: Path, group: str, seed: int, *, stream: str = "joint", validity: bool = False) -> Path:
+def save_network(path: Path, group: str, seed: int, *, stream: str = "joint", validity: bool = False) -> Path:
+    """An untrained network of ``group``'s layout with spread shift positions, saved as a checkpoint
+    whose meta records its stream and validity channel (shared with tests/test_recognize.py)."""
     config = model.ModelConfig(num_classes=len(CLASSES), num_joints=get_layout(group).num_joints,
                                in_channels=3 + int(validity))
     params, state = model.init(jax.random.PRNGKey(seed), config)
@@ -68,7 +70,7 @@ def world(tmp: str) -> dict:
     """Checkpoints, the recording, and the offline scores of every live window (built with
     data_tools.build from the windows as raw samples, scored with jaxshift.evaluate)."""
     tmp_path = Path(tmp)
-    checkpoints = {group: str(_save_network(tmp_path / f"{group}.ckpt", group, seed))
+    checkpoints = {group: str(save_network(tmp_path / f"{group}.ckpt", group, seed))
                    for seed, group in enumerate(GROUPS)}
     joints, mask, frame_time = recording()
     windows = [make_sequence(f"w{k:02d}", joints[max(0, k - WINDOW + 1):k + 1], mask[max(0, k - WINDOW + 1):k + 1],
@@ -196,7 +198,7 @@ def test_body_hands_replay_is_the_weighted_sum_where_both_are_valid(shared_world
 
 def test_a_bone_network_with_a_validity_channel_is_fed_as_its_training_loader_fed_it(shared_world: dict) -> None:
     tmp = shared_world["tmp"]
-    path = _save_network(tmp / "body_bone.ckpt", "body", seed=7, stream="bone", validity=True)
+    path = save_network(tmp / "body_bone.ckpt", "body", seed=7, stream="bone", validity=True)
     offline = score_checkpoint(path, tmp / "body.h5", batch_size=8)
     data = config_dict(shared_world, "single", single="bone")
     data["networks"] = {"bone": str(path)}
