@@ -188,7 +188,8 @@ def _repeat(call: Callable[[], object], repeats: int) -> tuple[float, list[tuple
     return compile_s, [_timed(call) for _ in range(repeats)]
 
 
-def _inputs(case: Case, batch_size: int, seed: int) -> tuple[jax.Array, jax.Array]:
+def inputs(case: Case, batch_size: int, seed: int) -> tuple[jax.Array, jax.Array]:
+    """The batch every measurement of ``case`` uses: ``x: (N, M, T, V, 3)`` and labels, seeded."""
     rng = np.random.default_rng(seed)
     x = jnp.asarray(rng.normal(size=(batch_size, case.num_persons, case.frames, case.num_joints, 3)), jnp.float32)
     labels = jnp.asarray(rng.integers(0, case.num_classes, size=batch_size), jnp.int32)
@@ -237,7 +238,7 @@ def eval_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], 
     lowers the same function for the same arguments. The benchmark times the call;
     :mod:`experiments.profile_ops` traces it and reads the compiled HLO."""
     config, params, state = benchmark_network(case, seed)
-    x, _ = _inputs(case, batch_size, seed)
+    x, _ = inputs(case, batch_size, seed)
     forward = jax.jit(lambda params, state, x: inference.apply(config, params, state, x))
     return (lambda: forward(params, state, x)), (lambda: forward.lower(params, state, x))
 
@@ -249,7 +250,7 @@ def train_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[],
     sgd = optim.make_sgd(optim.OptimConfig(), params)
     opt_state = sgd.init(params)
     step = steps.make_train_step(config, sgd, AugmentConfig(), True)
-    x, labels = _inputs(case, batch_size, seed)
+    x, labels = inputs(case, batch_size, seed)
     lr = jnp.asarray(0.01, jnp.float32)
     key = jax.random.PRNGKey(seed)
     carry = {"params": params, "state": state, "opt_state": opt_state}
@@ -312,7 +313,7 @@ def measure_ensemble(repeats: int, seed: int = 0) -> list[Measurement]:
     decider = realtime.EnsembleDecider(networks, frames=ENSEMBLE_CASES[0].frames, class_names=class_names,
                                        idle_helper_threads=True)  # as a live process is advised to run it
     build_s = time.perf_counter() - start
-    windows = {name: np.asarray(_inputs(case, 1, seed + index)[0][0])
+    windows = {name: np.asarray(inputs(case, 1, seed + index)[0][0])
                for index, (name, case) in enumerate(zip(realtime.MEMBERS, ENSEMBLE_CASES))}
     _, times = _repeat(lambda: decider(windows).fused, repeats)
     decision = _measurement(ENSEMBLE_CASE, "ensemble", 1, build_s, times, 2e-9 * ENSEMBLE_MACS, before,
@@ -398,7 +399,7 @@ def measure_ensemble_plain(repeats: int, seed: int = 0) -> Measurement:
     """The same three networks as one jitted call with parameters as arguments, on one device (the baseline)."""
     networks = ensemble_networks(seed)
     members = [networks[name] for name in realtime.MEMBERS]
-    windows = tuple(_inputs(case, 1, seed + index)[0] for index, case in enumerate(ENSEMBLE_CASES))
+    windows = tuple(inputs(case, 1, seed + index)[0] for index, case in enumerate(ENSEMBLE_CASES))
     weights = jnp.full((len(members),), 1.0 / len(members), jnp.float32)
     configs = tuple(member.config for member in members)
     trees = [(member.params, member.state) for member in members]

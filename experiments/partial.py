@@ -287,8 +287,8 @@ def method_row(name: str, decided: Scores, ids: np.ndarray, kept: set[str]) -> d
     }
 
 
-def placeholder_scores(config: PartialConfig, base: Path, name: str, group: str,
-                       class_names: tuple[str, ...]) -> Scores:
+def uniform_scores(config: PartialConfig, base: Path, name: str, group: str,
+                   class_names: tuple[str, ...]) -> Scores:
     """Uniform scores on the evaluation samples of a group dataset: which sequences a method
     decides depends only on which datasets hold them (and their masks), never on the scores."""
     with open_dataset(dataset_path(config, base, name, group)) as dataset:
@@ -338,7 +338,7 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
                                       for stream in config.streams} for group in config.groups}
     decisions: dict[str, Scores] = {}
     for name in config.methods:
-        scores = {group: placeholder_scores(config, base, name, group, class_names) if coverage_only
+        scores = {group: uniform_scores(config, base, name, group, class_names) if coverage_only
                   else group_scores(config, base, name, group, networks[owner(config, name)][group])
                   for group in config.groups}
         decisions[name], report["methods"][name] = decide(config, base, name, scores, ids, labels)

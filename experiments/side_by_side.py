@@ -189,7 +189,7 @@ class JaxSide:
 
         config, params, state = benchmark.benchmark_network(case, seed)
         np.savez(folder / "state_dict.npz", **state_dict.to_original_state_dict(config, params, state))
-        x, labels = benchmark._inputs(case, batch, seed)
+        x, labels = benchmark.inputs(case, batch, seed)
         np.savez(folder / "inputs.npz", x=np.asarray(x), labels=np.asarray(labels))
         make = benchmark.train_call if mode == "train" else benchmark.eval_call
         self.calls = {"jaxshift": make(case, batch, seed)[0]}

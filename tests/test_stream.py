@@ -16,7 +16,6 @@ from jaxshift.config import ConfigError, build, to_dict
 from jaxshift.dataset import DatasetInfo, make_sequence, open_dataset, write_dataset
 from jaxshift.scoring import score_checkpoint
 from jaxshift.preprocess import PreprocessConfig
-from jaxshift.realtime import Network
 from jaxshift.skeleton import get_layout
 
 CLASSES = ("REST", "WAVE", "POINT")

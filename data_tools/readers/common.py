@@ -28,7 +28,6 @@ import numpy as np
 
 from jaxshift.dataset import (  # the float32 names are used here and by the format modules
     BEYOND_FLOAT32,
-    FLOAT32_MAX,
     CoordinateOverflow,
     DatasetError,
     DatasetInfo,
