@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from data_tools.readers import READERS, ReadError, SourceData, get_reader
-from data_tools.readers.common import OptionError, collect, load_json, parse_float, parse_int, read_class_names
+from data_tools.readers.common import OptionError, collect, load_json, parse_float, parse_int, read_class_names, shown
 from jaxshift.dataset import make_sequence
 
 
@@ -180,3 +180,13 @@ def test_bad_options_name_the_option_the_value_and_what_is_allowed(tmp_path: Pat
     with pytest.raises(OptionError) as error:
         READERS[reader](tmp_path / "anything", **options)
     assert str(error.value).startswith(expected)
+
+
+def test_a_long_value_in_a_message_is_cut_visibly_and_a_path_never() -> None:
+    token = "9" * 100
+    assert shown(token, 40) == repr(token)[:40] + "... (102 characters)"
+    assert shown("1.5", 40) == "'1.5'"
+    path = "/a/very/long/folder/name/that/goes/on/" * 4 + "depth.npy"
+    assert str(OptionError("depth", path, "a mapping")) == f"option depth: got {path!r}; expected a mapping"
+    with pytest.raises(ReadError, match=r"expected a number, got 'x{39}\.\.\. \(102 characters\)"):
+        parse_float("x" * 100, Path("frames.txt"), "line 3", "x")

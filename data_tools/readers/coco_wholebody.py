@@ -37,6 +37,7 @@ from data_tools.readers.common import (
     number_array,
     reader_options,
     require_float32,
+    shown,
 )
 from data_tools.readers.keypoints import (
     BODY_SIZE,
@@ -163,7 +164,7 @@ def _frame_people(
     number_key, default = number
     frame_number = record.get(number_key, default)
     if isinstance(frame_number, bool) or not isinstance(frame_number, int):
-        raise ReadError(path, f"{where}.{number_key}", f"expected an integer, got {frame_number!r:.40}")
+        raise ReadError(path, f"{where}.{number_key}", f"expected an integer, got {shown(frame_number, 40)}")
     entries = record[people_key]
     if not isinstance(entries, list):
         raise ReadError(path, f"{where}.{people_key}", "expected a list")

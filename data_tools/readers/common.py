@@ -211,11 +211,11 @@ def parse_float(token: str, path: Path, where: str, what: str, *, float32: bool 
     try:
         number = float(token)
     except ValueError:
-        raise ReadError(path, where, f"{what}: expected a number, got {token[:40]!r}") from None
+        raise ReadError(path, where, f"{what}: expected a number, got {shown(token, 40)}") from None
     if not math.isfinite(number):
-        raise ReadError(path, where, f"{what}: expected a finite number, got {token[:40]!r}")
+        raise ReadError(path, where, f"{what}: expected a finite number, got {shown(token, 40)}")
     if float32 and overflows_float32(np.float64(number)):
-        raise ReadError(path, where, f"{what}: {token[:40]!r} is {BEYOND_FLOAT32}")
+        raise ReadError(path, where, f"{what}: {shown(token, 40)} is {BEYOND_FLOAT32}")
     return number
 
 
@@ -224,7 +224,7 @@ def parse_int(token: str, path: Path, where: str, what: str, *, minimum: int | N
     try:
         number = int(token)
     except ValueError:
-        raise ReadError(path, where, f"{what}: expected an integer, got {token[:40]!r}") from None
+        raise ReadError(path, where, f"{what}: expected an integer, got {shown(token, 40)}") from None
     if minimum is not None and number < minimum:
         raise ReadError(path, where, f"{what}: expected an integer >= {minimum}, got {number}")
     return number
@@ -254,6 +254,15 @@ def require_dir(path: str | Path, what: str) -> Path:
     return path
 
 
+def shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)`` for an error message, cut at ``limit`` characters with a visible ``...`` (never
+    silently), so that a huge token cannot flood the message; a string that names a path is kept whole."""
+    text = repr(value)
+    if len(text) <= limit or isinstance(value, (str, Path)) and ("/" in str(value) or "\\" in str(value)):
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
 class OptionError(ValueError):
     """A reader option with a value the reader cannot use; ``name`` is the keyword, ``expected`` what is allowed."""
 
@@ -261,7 +270,7 @@ class OptionError(ValueError):
         self.name = name
         self.value = value
         self.expected = expected
-        super().__init__(f"option {name}: got {value!r:.80}; expected {expected}")
+        super().__init__(f"option {name}: got {shown(value, 80)}; expected {expected}")
 
     def __reduce__(self) -> tuple[type, tuple[str, Any, str]]:
         return (type(self), (self.name, self.value, self.expected))

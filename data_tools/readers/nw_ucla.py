@@ -28,6 +28,7 @@ from data_tools.readers.common import (
     reader_options,
     reader_sequence,
     require_dir,
+    shown,
 )
 
 NUM_JOINTS = 20
@@ -70,11 +71,11 @@ def nw_ucla_sequence(path: str | Path, fps: float | None = None) -> Sequence:
             raise ReadError(path, "top level", f"missing '{key}'")
     file_name = document.get("file_name", path.stem)
     if file_name != path.stem:
-        raise ReadError(path, "file_name", f"is {file_name!r:.60}; expected {path.stem!r}, the file's own name")
+        raise ReadError(path, "file_name", f"is {shown(file_name, 60)}; expected {path.stem!r}, the file's own name")
     label = document["label"]
     expected_label = ACTION_IDS.index(action) + 1
     if isinstance(label, bool) or not isinstance(label, int) or label != expected_label:
-        raise ReadError(path, "label", f"is {label!r:.40}; action a{action:02d} has label {expected_label}")
+        raise ReadError(path, "label", f"is {shown(label, 40)}; action a{action:02d} has label {expected_label}")
     skeletons = document["skeletons"]
     if not isinstance(skeletons, list) or not skeletons:
         raise ReadError(path, "skeletons", "expected a non-empty list of frames")

@@ -48,6 +48,7 @@ from data_tools.readers.common import (
     number_array,
     reader_options,
     require_dir,
+    shown,
 )
 from data_tools.readers.keypoints import (
     BODY_SIZE,
@@ -114,7 +115,7 @@ def read_openpose_frame(path: str | Path) -> OpenPoseFrame:
         raise ReadError(path, "people", f"expected a list, got {type(people_value).__name__}")
     version = document.get("version")
     if version is not None and (isinstance(version, bool) or not isinstance(version, (int, float))):
-        raise ReadError(path, "version", f"expected a number, got {version!r:.40}")
+        raise ReadError(path, "version", f"expected a number, got {shown(version, 40)}")
     people = tuple(_read_person(path, index, person) for index, person in enumerate(people_value))
     return OpenPoseFrame(path=path, version=None if version is None else float(version), people=people)
 
@@ -127,7 +128,7 @@ def _read_person(path: Path, index: int, person: Any) -> OpenPosePerson:
     if isinstance(person_id, list) and len(person_id) == 1:
         person_id = person_id[0]
     if isinstance(person_id, bool) or not isinstance(person_id, int):
-        raise ReadError(path, f"{where}.person_id", f"expected an integer or [integer], got {person_id!r:.40}")
+        raise ReadError(path, f"{where}.person_id", f"expected an integer or [integer], got {shown(person_id, 40)}")
     arrays: dict[str, np.ndarray | None] = {}
     for part in _PARTS:
         for dims, width in (("2d", 3), ("3d", 4)):

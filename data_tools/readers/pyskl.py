@@ -51,6 +51,7 @@ from data_tools.readers.common import (
     read_class_names,
     reader_options,
     reader_sequence,
+    shown,
 )
 from data_tools.readers.ntu import NTU_NAME
 
@@ -138,7 +139,7 @@ def pyskl_sequence(
     where = f"{where} ('{frame_dir}')"
     label = _integer(annotation.get("label"))
     if label is None or not 0 <= label < num_classes:
-        raise ReadError(path, f"{where}.label", f"expected an integer in 0..{num_classes - 1}, got {annotation.get('label')!r:.40}")
+        raise ReadError(path, f"{where}.label", f"expected an integer in 0..{num_classes - 1}, got {shown(annotation.get('label'), 40)}")
     keypoint = annotation.get("keypoint")
     if not isinstance(keypoint, np.ndarray) or keypoint.ndim != 4:
         raise ReadError(path, f"{where}.keypoint", "expected an (M, T, V, C) array")
@@ -158,7 +159,7 @@ def pyskl_sequence(
         raise ReadError(path, f"{where}.keypoint", f"is empty (M={persons}, T={frames})")
     total = _integer(annotation.get("total_frames", frames))
     if total != frames:
-        raise ReadError(path, f"{where}.total_frames", f"is {annotation.get('total_frames')!r:.40}; keypoint has T={frames}")
+        raise ReadError(path, f"{where}.total_frames", f"is {shown(annotation.get('total_frames'), 40)}; keypoint has T={frames}")
     if not np.issubdtype(keypoint.dtype, np.floating) and not np.issubdtype(keypoint.dtype, np.integer):
         raise ReadError(path, f"{where}.keypoint", f"expected numbers, got dtype {keypoint.dtype}")
     values = keypoint.astype(np.float64)
@@ -195,7 +196,7 @@ def pyskl_sequence(
         if name in annotation:
             number = _integer(annotation[name])
             if number is None:
-                raise ReadError(path, f"{where}.{name}", f"expected an integer, got {annotation[name]!r:.40}")
+                raise ReadError(path, f"{where}.{name}", f"expected an integer, got {shown(annotation[name], 40)}")
             meta[name] = number
     frame_time = annotation.get("frame_time")
     if frame_time is not None:
@@ -274,10 +275,10 @@ def read_pyskl(
         raise ReadError(path, "annotations", "no annotation has an (M, T, V, C) keypoint array")
     layout = layout or stored.get("layout") or _infer_layout(path, max(shape[2] for shape in shapes))
     if layout not in LAYOUTS:
-        raise ReadError(path, "jaxshift.layout", f"is {layout!r:.40}; expected one of {sorted(LAYOUTS)}")
+        raise ReadError(path, "jaxshift.layout", f"is {shown(layout, 40)}; expected one of {sorted(LAYOUTS)}")
     stored_persons = _integer(stored.get("num_persons", 0))
     if stored_persons is None or stored_persons < 0:
-        raise ReadError(path, "jaxshift.num_persons", f"is {stored.get('num_persons')!r:.40}; expected an integer >= 1")
+        raise ReadError(path, "jaxshift.num_persons", f"is {shown(stored.get('num_persons'), 40)}; expected an integer >= 1")
     num_persons = max_persons or stored_persons or max(shape[0] for shape in shapes)
     channels = channels or stored.get("channels")
     if channels is None:
@@ -286,7 +287,7 @@ def read_pyskl(
                             "channels: xy (the keypoints) or xy_score (with keypoint_score as a third channel)")
         channels = "xyz"
     if channels not in CHANNELS:
-        raise ReadError(path, "jaxshift.channels", f"is {channels!r:.40}; expected one of {', '.join(CHANNELS)}")
+        raise ReadError(path, "jaxshift.channels", f"is {shown(channels, 40)}; expected one of {', '.join(CHANNELS)}")
     if label_map is not None:
         names = read_class_names(label_map)
     elif class_names is not None:
