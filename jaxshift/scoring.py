@@ -2,8 +2,8 @@
 
 :mod:`jaxshift.evaluate` holds the scores and their metrics and imports no model; this module runs
 the model (:func:`jaxshift.inference.apply`, the same eval forward as training's validation) and
-holds the one check that a checkpoint fits a dataset (:func:`fit_problems`), used by training
-(resume, fine-tuning) and by scoring.
+holds the one check that a checkpoint fits what it is fed (:func:`fit_problems`), used by training
+(resume, fine-tuning), by scoring and by live recognition (:mod:`jaxshift.stream`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxshift import checkpoint, inference
 from jaxshift.data import load_subset
-from jaxshift.dataset import DatasetInfo, open_dataset
+from jaxshift.dataset import open_dataset
 from jaxshift.evaluate import Scores, ScoresError
 from jaxshift.model import ModelConfig
 from jaxshift.skeleton import INPUT_STREAMS
@@ -109,7 +109,7 @@ def score_checkpoint(
             arrays = load_subset(dataset, split, subset, trained_on, validity_channel=validity)
     _, persons, _, joints, channels = arrays.x.shape
     wanted = ModelConfig(num_classes=len(info.class_names), num_joints=joints, num_persons=persons, in_channels=channels)
-    problems = fit_problems(loaded.meta, info, wanted, classes=True)
+    problems = fit_problems(loaded.meta, info.layout, wanted, class_names=info.class_names)
     if problems:
         raise ScoresError(f"{checkpoint_path} on {dataset_path}: the checkpoint " + "; ".join(problems))
     return score_arrays(
@@ -133,31 +133,34 @@ def checkpoint_validity_channel(meta: dict) -> bool:
     return bool(meta.get("train_config", {}).get("data", {}).get("validity_channel", False))
 
 
-def fit_problems(meta: dict, info: DatasetInfo, wanted: ModelConfig, *, classes: bool,
-                 stream: str | None = None) -> list[str]:
-    """What keeps a checkpoint from being used on a dataset, as phrases that follow "the checkpoint"
-    (empty when it fits).
+def fit_problems(meta: Mapping[str, Any], layout: str, wanted: ModelConfig, *,
+                 class_names: Sequence[str] | None = None, stream: str | None = None,
+                 fed: str = "the dataset") -> list[str]:
+    """What keeps a checkpoint from being fed as its user means to feed it, as phrases that follow
+    "the checkpoint" (empty when it fits). Training, evaluation and live recognition share it.
 
-    meta: the checkpoint's meta; info: the dataset's; wanted: the model the dataset's arrays need
-    (V, M and C from the loaded arrays, K from the class names). ``classes``: the class count and
-    names must match too (not when a new classifier replaces the checkpoint's). ``stream``: the input
-    stream the caller feeds, when it must be the one the checkpoint was trained on.
+    meta: the checkpoint's meta (``layout`` and ``model_config`` are read; ``class_names`` and
+    ``stream`` when those are checked). layout: the joint layout of what is fed. wanted: the model
+    what is fed needs (V, M and C of its arrays; K when classes are checked). ``class_names``: the
+    class names the checkpoint's must match, count and names (None: not checked, e.g. when a new
+    classifier replaces the checkpoint's, or live). ``stream``: the input stream the caller feeds,
+    when it must be the one the checkpoint was trained on. ``fed`` names what is fed in the phrases.
     """
     problems = []
-    layout = meta.get("layout")
-    if layout is not None and layout != info.layout:
-        problems.append(f"was trained on layout '{layout}' but the dataset has layout '{info.layout}'")
+    trained_on = meta.get("layout")
+    if trained_on is not None and trained_on != layout:
+        problems.append(f"was trained on layout '{trained_on}' but {fed} has layout '{layout}'")
     # Read as checkpoint.model_config reads it: a field the meta leaves out has its default.
     defaults = {f.name: f.default for f in dataclasses.fields(ModelConfig) if f.default is not dataclasses.MISSING}
     saved = defaults | dict(meta.get("model_config", {}))
     for name in ("num_joints", "num_persons", "in_channels"):
         if saved.get(name) != getattr(wanted, name):
-            problems.append(f"has {name}={saved.get(name)} but the dataset needs {getattr(wanted, name)}")
+            problems.append(f"has {name}={saved.get(name)} but {fed} needs {getattr(wanted, name)}")
     names = meta.get("class_names")
-    if classes and (saved.get("num_classes") != wanted.num_classes
-                    or (names is not None and list(names) != list(info.class_names))):
-        problems.append(f"has {saved.get('num_classes')} classes {list(names or [])[:5]}... but the dataset has "
-                        f"{wanted.num_classes} {list(info.class_names)[:5]}...")
+    if class_names is not None and (saved.get("num_classes") != wanted.num_classes
+                                    or (names is not None and list(names) != list(class_names))):
+        problems.append(f"has {saved.get('num_classes')} classes {list(names or [])[:5]}... but {fed} has "
+                        f"{wanted.num_classes} {list(class_names)[:5]}...")
     if stream is not None and checkpoint_stream(meta) != stream:
         problems.append(f"was trained on the '{checkpoint_stream(meta)}' input stream, not '{stream}'")
     return problems

@@ -54,7 +54,7 @@ from jaxshift import checkpoint, inference
 from jaxshift.config import load_yaml
 from jaxshift.data import with_validity
 from jaxshift.dataset import make_sequence
-from jaxshift.scoring import checkpoint_stream, checkpoint_validity_channel
+from jaxshift.scoring import checkpoint_stream, checkpoint_validity_channel, fit_problems
 from jaxshift.fusion import check_weights
 from jaxshift.hand_rule import HandRuleWeights
 from jaxshift.preprocess import PreprocessConfig, PreprocessError, group_layout, preprocess
@@ -343,14 +343,16 @@ class Recogniser:
             else:
                 loaded[name], self.inputs[name] = _load_network(config.networks[name])
         self.networks = loaded
+        # name -> the wholebody joint group live recognition feeds it: its role's, else its layout's.
         self.groups: dict[str, str] = {}
+        required = config.required_groups()
+        for role, name in roles.items():
+            group = _fed_group(name, loaded[name], role, required.get(role))
+            source = None if networks is not None and name in networks else config.networks[name]
+            _check_fits(name, source, loaded[name], group, role if role in required else None,
+                        validity=self.inputs[name][1])
+            self.groups.setdefault(name, group)
         class_names: tuple[str, ...] | None = None
-        for name, network in loaded.items():
-            self.groups[name] = _network_group(name, network, self.inputs[name][1])
-        for role, group in config.required_groups().items():
-            if self.groups[roles[role]] != group:
-                raise ValueError(f"network '{roles[role]}' was trained on layout '{self.groups[roles[role]]}'; "
-                                 f"{role} needs '{group}'")
         for name, network in loaded.items():
             if network.class_names is None:
                 raise ValueError(f"network '{name}': its checkpoint records no class_names")
@@ -496,22 +498,40 @@ def _load_network(path: str) -> tuple[Network, tuple[str, bool]]:
     return network, (checkpoint_stream(ckpt.meta), checkpoint_validity_channel(ckpt.meta))
 
 
-def _network_group(name: str, network: Network, validity: bool) -> str:
-    """The wholebody joint group network ``name`` was trained on (its checkpoint's layout)."""
+def _fed_group(name: str, network: Network, role: str, required: str | None) -> str:
+    """The wholebody joint group live recognition feeds network ``name`` in ``role``: the role's
+    (``required``), else (``single``) the one its checkpoint's layout names."""
     if network.layout is None:
         raise ValueError(f"network '{name}': its checkpoint records no layout, so its joint group is unknown")
+    if required is not None:
+        return required
     try:
-        layout = group_layout(WHOLEBODY, network.layout)
+        group_layout(WHOLEBODY, network.layout)
     except KeyError:
         known = ", ".join(["wholebody", *sorted(WHOLEBODY.groups)])
         raise ValueError(f"network '{name}' was trained on layout '{network.layout}', not a wholebody group "
                          f"({known})") from None
-    channels = 3 + int(validity)
-    if network.config.num_joints != layout.num_joints or network.config.in_channels != channels:
-        raise ValueError(f"network '{name}' has V={network.config.num_joints}, C={network.config.in_channels}; "
-                         f"group '{network.layout}' gives V={layout.num_joints}, C={channels} (x, y, z"
-                         + (", validity)" if validity else ")"))
     return network.layout
+
+
+def _check_fits(name: str, source: str | None, network: Network, group: str, role: str | None, *,
+                validity: bool) -> None:
+    """Refuse network ``name`` (loaded from checkpoint ``source``, None when given loaded) unless it
+    fits joint ``group`` as :meth:`Recogniser.model_input` feeds it, by the check training and
+    evaluation use (:func:`jaxshift.scoring.fit_problems`): the group's layout and joints (V), x, y, z
+    and the validity channel where its training had one (C). M and the input stream are the network's
+    own (further persons are zeros, the stream is the one its checkpoint records), so they always fit."""
+    layout = group_layout(WHOLEBODY, group)
+    channels = 3 + int(validity)
+    meta = {"layout": network.layout, "model_config": dataclasses.asdict(network.config)}
+    wanted = dataclasses.replace(network.config, num_joints=layout.num_joints, in_channels=channels)
+    problems = fit_problems(meta, group, wanted, fed="the group")
+    if problems:
+        named = f"network '{name}'" + (f" ({source})" if source is not None else "")
+        whose = f"the group of {role}" if role is not None else "the group of its layout"
+        raise ValueError(f"{named} does not fit joint group '{group}' as live recognition feeds it: it "
+                         + "; ".join(problems) + f" ({whose}: V={layout.num_joints}, C={channels}: x, y, z"
+                         + (", validity)" if validity else ")"))
 
 
 class Stream:

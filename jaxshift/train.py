@@ -150,7 +150,8 @@ def _missing_patterns(config: TrainConfig, train: ArraySubset) -> np.ndarray | N
 
 def _check_checkpoint_fits(ckpt_path: Path, meta: dict, info: Any, model_config: model.ModelConfig,
                            *, require_classes: bool, what: str, stream: str) -> None:
-    problems = fit_problems(meta, info, model_config, classes=require_classes, stream=stream)
+    problems = fit_problems(meta, info.layout, model_config,
+                            class_names=info.class_names if require_classes else None, stream=stream)
     if problems:
         hint = ""
         if any(" classes " in problem for problem in problems):

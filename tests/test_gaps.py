@@ -185,7 +185,7 @@ def test_the_build_records_gaps_and_stores_the_flags(tmp_path) -> None:
         arrays = load_subset(dataset, "s", "train", validity_channel=True)
         assert arrays.x.shape[-1] == 4 and (arrays.x[..., 3] == 1).all()
     with open_dataset(tmp_path / "body.h5") as dataset:
-        assert "filled" not in dataset._file() or not any(s.filled.any() for s in dataset)
+        assert not any(s.filled_mask.any() for s in dataset)  # no flags stored, or none set
 
 
 def test_files_without_filled_flags_read_as_nothing_filled(tmp_path) -> None:

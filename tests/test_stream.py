@@ -16,6 +16,7 @@ from jaxshift.config import ConfigError, build, to_dict
 from jaxshift.dataset import DatasetInfo, make_sequence, open_dataset, write_dataset
 from jaxshift.scoring import score_checkpoint
 from jaxshift.preprocess import PreprocessConfig
+from jaxshift.realtime import Network
 from jaxshift.skeleton import get_layout
 
 CLASSES = ("REST", "WAVE", "POINT")
@@ -274,8 +275,28 @@ def test_config_errors_name_the_field(tmp_path: Path, shared_world: dict) -> Non
     wrong["networks"] = {"body": shared_world["checkpoints"]["body"], "hand": shared_world["checkpoints"]["left_hand"]}
     wrong["body_hands"] = {"weights": [0.5, 0.5], "hands": "hand"}
     wrong["combine"] = "body_hands"
-    with pytest.raises(ValueError, match="network 'hand' was trained on layout 'left_hand'; body_hands.hands needs 'hands'"):
+    with pytest.raises(ValueError, match=r"network 'hand' \(.*left_hand.ckpt\) does not fit joint group 'hands' as "
+                                         r"live recognition feeds it: it was trained on layout 'left_hand' but the "
+                                         r"group has layout 'hands'; .*\(the group of body_hands.hands: "):
         stream.Recogniser(build(stream.RecognitionConfig, wrong))
+
+
+def test_a_network_that_does_not_fit_its_joint_group_is_refused(shared_world: dict) -> None:
+    # The check training and evaluation use (scoring.fit_problems), before anything compiles.
+    checkpoints = shared_world["checkpoints"]
+    wrong = config_dict(shared_world, "body_hands")
+    wrong["networks"] = dict(checkpoints, body=checkpoints["left_hand"])  # a left-hand network as the body
+    with pytest.raises(ValueError, match=r"network 'body' \(.*left_hand.ckpt\) does not fit joint group 'body' as live "
+                                         r"recognition feeds it: it was trained on layout 'left_hand' but the group has "
+                                         r"layout 'body'; has num_joints=12 but the group needs 15 "
+                                         r"\(the group of body_hands.body: V=15, C=3: x, y, z\)"):
+        stream.Recogniser(build(stream.RecognitionConfig, wrong))
+    config = model.ModelConfig(num_classes=len(CLASSES), num_joints=15, in_channels=2)  # x, y only
+    flat = Network(config, params=None, state=None, class_names=CLASSES, layout="body")
+    with pytest.raises(ValueError, match=r"network 'body' does not fit joint group 'body' as live recognition feeds "
+                                         r"it: it has in_channels=2 but the group needs 3 \(the group of its layout"):
+        stream.Recogniser(build(stream.RecognitionConfig, config_dict(shared_world, "single", single="body")),
+                          networks={"body": flat})
 
 
 def test_measure_latency_reports_the_decided_path(shared_world: dict) -> None:
