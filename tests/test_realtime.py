@@ -84,11 +84,12 @@ def test_decider_by_default_leaves_the_helper_threads_alone() -> None:
     assert all(os.sched_getscheduler(tid) != os.SCHED_IDLE for tid in helpers)
 
 
-@pytest.mark.parametrize("devices", [2, 3])
-def test_decider_with_one_device_per_core(devices: int) -> None:
+def test_decider_with_one_device_per_core() -> None:
     # As docs/tuning.md sets it up: CPU devices requested before JAX starts, the helper threads idled.
+    # Two devices take the split plan, the harder placement; three devices (one network each) are
+    # test_assign_devices_balances_longest_first's case, without a process of their own.
     code = (
-        f"from jaxshift import tuning; assert tuning.configure(cpu_devices={devices}).applied\n"
+        "from jaxshift import tuning; assert tuning.configure(cpu_devices=2).applied\n"
         "import os, test_realtime as t\n"
         "decider = t.realtime.EnsembleDecider(t.tiny_networks(), frames=t.FRAMES, class_names=t.CLASSES,\n"
         "                                     idle_helper_threads=True)\n"
@@ -104,12 +105,10 @@ def test_decider_with_one_device_per_core(devices: int) -> None:
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert result.returncode == 0, result.stderr[-2000:]
     stages = result.stdout.strip().splitlines()[-1]
-    if devices == 3:
-        assert stages == "[('body', 'cpu:0'), ('left', 'cpu:1'), ('right', 'cpu:2')]"
-    else:  # the left hand split: its head and the right hand on one device, body and its tail on the other
-        blocks = realtime.plan_split(realtime.member_costs(tiny_networks(), FRAMES)).blocks
-        assert stages == (f"[('left[:{blocks}]', 'cpu:1'), ('body', 'cpu:0'), ('right', 'cpu:1'), "
-                          f"('left[{blocks}:]', 'cpu:0')]")
+    # The left hand split: its head and the right hand on one device, body and its tail on the other.
+    blocks = realtime.plan_split(realtime.member_costs(tiny_networks(), FRAMES)).blocks
+    assert stages == (f"[('left[:{blocks}]', 'cpu:1'), ('body', 'cpu:0'), ('right', 'cpu:1'), "
+                      f"('left[{blocks}:]', 'cpu:0')]")
 
 
 def test_stages_run_one_by_one_give_the_decision_scores() -> None:
