@@ -10,7 +10,7 @@ time:
   spread over +-9 frames) as an original state_dict and the inputs to a temporary folder, and the
   torch worker loads the same file (:func:`experiments.torch_shiftgcn.from_state_dict`, strict) into
   a 2-tap and a 4-tap network;
-* every variant is compiled/warmed, then timed in rounds, jaxshift, torch 2-tap, torch 4-tap,
+* every layout gets a fresh pair of workers; every variant is compiled/warmed, then timed in rounds, jaxshift, torch 2-tap, torch 4-tap,
   jaxshift, ...; one sample is as many calls as fill ``min_sample_s`` (at least one);
 * each sample is gated on the machine being otherwise idle: from ``/proc/stat`` and
   ``/proc/<pid>/stat``, the CPU time that processes other than the timed worker and this parent
@@ -355,6 +355,7 @@ class Comparison:
     batch_size: int
     compile_s: dict[str, float]
     samples: dict[str, list[Sample]] = field(default_factory=dict)
+    worker_pids: dict[str, int] = field(default_factory=dict)
 
     def samples_per_s(self, variant: str) -> float:
         """Median over the samples of batch * calls / wall time."""
@@ -380,35 +381,54 @@ def compare(cases: Sequence, modes: Sequence[tuple[str, int]], *, repeats: int, 
     if not 1 <= threads <= len(allowed):
         raise ValueError(f"--threads must be between 1 and the {len(allowed)} CPUs this process may use, got {threads}")
     cpus = set(allowed[:threads])
-    workers = {}
-    try:
-        for side in ("jax", "torch"):
-            workers[side] = Worker(side, threads, cpus)
-        owner = {"jaxshift": workers["jax"], **{variant: workers["torch"] for variant in TORCH_VARIANTS}}
-        peaks = {side: [workers[side].request(op="peak")["gflops"]] for side in workers}
-        progress(f"matmul peak (2048^3 float32, {threads} threads): jax {peaks['jax'][0]:.1f}, "
-                 f"torch {peaks['torch'][0]:.1f} GFLOP/s")
-        pids = [os.getpid(), *(worker.pid for worker in workers.values())]
-        results = []
-        with tempfile.TemporaryDirectory() as folder:
-            for case in cases:
+    peaks: dict[str, list[float]] = {"jax": [], "torch": []}
+    host_memory: dict[str, object] = {}
+    results = []
+    with tempfile.TemporaryDirectory() as folder:
+        for index, case in enumerate(cases):
+            # Fresh workers for every layout: a worker that has compiled and run the earlier layouts
+            # was measured slower on the later ones than a fresh one (docs/performance.md).
+            workers = _start_workers(threads, cpus)
+            try:
+                if index == 0:
+                    host_memory = {side: worker.info["host_memory"] for side, worker in workers.items()}
+                    for side in workers:
+                        peaks[side].append(workers[side].request(op="peak")["gflops"])
+                    progress(f"matmul peak (2048^3 float32, {threads} threads): jax {peaks['jax'][0]:.1f}, "
+                             f"torch {peaks['torch'][0]:.1f} GFLOP/s")
+                owner = {"jaxshift": workers["jax"], **{variant: workers["torch"] for variant in TORCH_VARIANTS}}
+                pids = [os.getpid(), *(worker.pid for worker in workers.values())]
                 for mode, batch in modes:
                     results.append(_compare_one(case, mode, batch, owner, workers, pids, folder, repeats=repeats,
                                                 retries=retries, threshold=threshold, min_sample_s=min_sample_s,
                                                 seed=seed))
                     progress(comparison_line(results[-1]))
-        for side in workers:
-            peaks[side].append(workers[side].request(op="peak")["gflops"])
-        progress(f"matmul peak at the end: jax {peaks['jax'][1]:.1f}, torch {peaks['torch'][1]:.1f} GFLOP/s")
-        facts = {"threads": threads, "cpus": sorted(cpus), "matmul_peak_gflops": peaks,
-                 "host_memory": {side: worker.info["host_memory"] for side, worker in workers.items()},
-                 "repeats": repeats, "retries": retries, "idle_threshold": threshold,
-                 "idle_ticks_allowed": IDLE_TICKS_ALLOWED, "min_sample_s": min_sample_s,
-                 "clock_ticks_per_s": os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else None}
-        return results, facts
-    finally:
+                if index == len(cases) - 1:
+                    for side in workers:
+                        peaks[side].append(workers[side].request(op="peak")["gflops"])
+                    progress(f"matmul peak at the end: jax {peaks['jax'][-1]:.1f}, torch {peaks['torch'][-1]:.1f} GFLOP/s")
+            finally:
+                for worker in workers.values():
+                    worker.close()
+    facts = {"threads": threads, "cpus": sorted(cpus), "matmul_peak_gflops": peaks, "host_memory": host_memory,
+             "workers": "fresh for every layout",
+             "repeats": repeats, "retries": retries, "idle_threshold": threshold,
+             "idle_ticks_allowed": IDLE_TICKS_ALLOWED, "min_sample_s": min_sample_s,
+             "clock_ticks_per_s": os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else None}
+    return results, facts
+
+
+def _start_workers(threads: int, cpus: set[int]) -> dict[str, Worker]:
+    """A jax and a torch worker on ``cpus``; a failed start closes the one already started."""
+    workers: dict[str, Worker] = {}
+    try:
+        for side in ("jax", "torch"):
+            workers[side] = Worker(side, threads, cpus)
+    except BaseException:
         for worker in workers.values():
             worker.close()
+        raise
+    return workers
 
 
 def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: list[int], folder: str, *,
@@ -423,6 +443,7 @@ def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: 
         compile_s[variant], calls[variant] = first, _sample_calls(settled, min_sample_s)
     result = Comparison(case.name, case.num_joints, case.num_persons, case.frames, mode, batch, compile_s,
                         {variant: [] for variant in VARIANTS})
+    result.worker_pids = {side: worker.pid for side, worker in workers.items()}
     read = lambda: snapshot(pids)  # noqa: E731
     for _ in range(repeats):
         for variant in VARIANTS:
@@ -469,6 +490,7 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
             "samples_per_s": {variant: r.samples_per_s(variant) for variant in VARIANTS},
             "ratio": {f"jaxshift/{variant}": r.ratio(variant) for variant in TORCH_VARIANTS},
             "busy_samples": {variant: r.busy(variant) for variant in VARIANTS},
+            "worker_pids": r.worker_pids,
             "samples": {variant: [asdict(s) for s in r.samples[variant]] for variant in VARIANTS},
         })
     json_path = out / "side_by_side.json"

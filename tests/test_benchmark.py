@@ -232,12 +232,16 @@ def test_side_by_side_report_has_both_sides_the_ratios_the_peak_and_the_gate(tmp
 
 @pytest.mark.heavy
 def test_side_by_side_workers_end_to_end() -> None:
-    """Two real workers on a tiny eval case: the same request reaches both, every variant is sampled."""
+    """Real workers on two tiny eval cases: the same request reaches both, every variant is sampled,
+    and each layout gets fresh workers."""
     pytest.importorskip("torch", reason="the torch side needs torch (pip install -e '.[torch]')")
     lines = []
-    results, facts = side_by_side.compare([TINY], [("eval", 1)], repeats=2, threads=1, retries=0, threshold=0.05,
-                                          min_sample_s=0.0, progress=lines.append)
-    (result,) = results
+    other = Case("hand", 12, 1, 4, 18)
+    results, facts = side_by_side.compare([TINY, other], [("eval", 1)], repeats=2, threads=1, retries=0,
+                                          threshold=0.05, min_sample_s=0.0, progress=lines.append)
+    result, later = results
+    assert later.frames == 4 and set(later.worker_pids) == {"jax", "torch"}
+    assert not set(result.worker_pids.values()) & set(later.worker_pids.values())
     assert set(result.samples) == set(side_by_side.VARIANTS)
     assert all(len(samples) == 2 and samples[0].calls == 1 for samples in result.samples.values())
     assert all(result.samples_per_s(variant) > 0 for variant in side_by_side.VARIANTS)
