@@ -10,7 +10,8 @@ time:
   spread over +-9 frames) as an original state_dict and the inputs to a temporary folder, and the
   torch worker loads the same file (:func:`experiments.torch_shiftgcn.from_state_dict`, strict) into
   a 2-tap and a 4-tap network;
-* every layout gets a fresh pair of workers; every variant is compiled/warmed, then timed in rounds, jaxshift, torch 2-tap, torch 4-tap,
+* every layout gets a fresh pair of workers; every variant is compiled/warmed, then timed in rounds
+  (each sample after one untimed call of its own), jaxshift, torch 2-tap, torch 4-tap,
   jaxshift, ...; one sample is as many calls as fill ``min_sample_s`` (at least one);
 * each sample is gated on the machine being otherwise idle: from ``/proc/stat`` and
   ``/proc/<pid>/stat``, the CPU time that processes other than the timed worker and this parent
@@ -277,6 +278,8 @@ def worker_main(side: str, threads: int) -> int:
                                 Path(request["folder"]))
                 reply = {"variants": list(backend.calls)}
             elif op == "run":
+                for _ in range(request.get("warmup", 0)):
+                    backend.run(request["variant"])
                 cpu_start, start = time.process_time(), time.perf_counter()
                 for _ in range(request["calls"]):
                     backend.run(request["variant"])
@@ -450,7 +453,9 @@ def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: 
             worker = owner[variant]
 
             def run(worker=worker, variant=variant) -> tuple[float, float, int]:
-                reply = worker.request(op="run", variant=variant, calls=calls[variant])
+                # One untimed call first: the other side's sample ran in between, and the first call
+                # after a pause pays for memory the allocator gave back (docs/performance.md).
+                reply = worker.request(op="run", variant=variant, calls=calls[variant], warmup=1)
                 return reply["wall_s"], reply["cpu_s"], calls[variant]
 
             result.samples[variant].append(gated_sample(run, read, [os.getpid(), worker.pid], retries=retries,
