@@ -3,6 +3,9 @@
     python -m experiments.pretrain experiments/configs/pretrain_body.yaml --run-dir runs/pretrain_body
     python -m experiments.pretrain CONFIG.yaml --set epochs=5 --set data.batch_size=16
     python -m experiments.pretrain CONFIG.yaml --run-dir runs/pretrain_body --resume   # after Ctrl-C / a crash
+    python -m experiments.pretrain CONFIG.yaml --set parallel.distributed=true \
+        --set parallel.coordinator_address=HOST0:PORT --set parallel.num_processes=N --set parallel.process_id=I
+        # one process per host (docs/training.md "Several devices and hosts")
 
 The run folder gets config.yaml, metrics.jsonl, best.ckpt, last.ckpt and summary.json
 (jaxshift.train.fit), and learning_curves.png (loss and top-1 per epoch) when matplotlib is installed,
@@ -63,6 +66,12 @@ def run(argv: Sequence[str] | None, *, description: str, require_transfer: bool)
         _learning_curves(run_dir)
         return 130
     curves = _learning_curves(run_dir)
+    import jax
+
+    if jax.process_index() != 0:  # its run folder is process 0's, perhaps on another host
+        print(f"process {jax.process_index()} of {jax.process_count()}: best val top1 {result.best_val_top1:.2f}% "
+              f"(epoch {result.best_epoch}), last {result.last_val_top1:.2f}%; process 0 writes the run folder")
+        return 0
     summary = json.loads(result.summary_path.read_text())
     rate = summary.get("train_samples_per_s")
     print(f"best val top1 {result.best_val_top1:.2f}% (epoch {result.best_epoch}), last {result.last_val_top1:.2f}%"

@@ -17,7 +17,11 @@ section 10.13):
 Multi-host: with ``distributed: true`` the process calls ``jax.distributed.initialize`` (arguments
 from the config, or from the cluster environment when left empty) before anything touches a device;
 the mesh then spans every device of every process, and each process feeds the rows of the global
-batch that its devices hold.
+batch that its devices hold. On CPU the cross-process all-reduces go through gloo (TCP), which
+:func:`initialize` selects unless ``JAX_CPU_COLLECTIVES_IMPLEMENTATION`` asks for another
+implementation (``mpi``). Every process loads the whole dataset and computes the same batch order;
+the outputs of the steps (loss, metrics, new params) are replicated, so every process reads the
+same numbers (docs/training.md "Several devices and hosts"; tests/test_distributed.py).
 """
 
 from __future__ import annotations
@@ -54,10 +58,15 @@ _initialized = False
 
 
 def initialize(config: ParallelConfig) -> None:
-    """Join the multi-host job when configured; a no-op otherwise (and on a second call)."""
+    """Join the multi-host job when configured; a no-op otherwise (and on a second call). Must run
+    before anything starts a JAX backend (:func:`jaxshift.train.prepare` calls it first)."""
     global _initialized
     if not config.distributed or _initialized:
         return
+    if jax.config.jax_cpu_collectives_implementation is None:
+        # Without an implementation the CPU client runs each process's devices alone and a
+        # cross-process all-reduce fails; gloo needs nothing but TCP between the hosts.
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(
         coordinator_address=config.coordinator_address,
         num_processes=config.num_processes,
@@ -104,23 +113,31 @@ class DataParallel:
         the global batch and contributes the rows its own devices hold."""
         if jax.process_count() == 1:
             return Batch(*jax.device_put((x, labels, valid), self.batch_sharded))
-        local = _process_rows(x.shape[0])
+        local = self.process_rows(x.shape[0])
         return Batch(*(
             jax.make_array_from_process_local_data(self.batch_sharded, array[local], array.shape)
             for array in (x, labels, valid)
         ))
 
-
-def _process_rows(global_batch: int) -> slice:
-    per_process = global_batch // jax.process_count()
-    start = jax.process_index() * per_process
-    return slice(start, start + per_process)
+    def process_rows(self, global_batch: int) -> slice:
+        """The rows of a ``global_batch``-row batch that this process's devices hold: where the batch
+        sharding puts them (the mesh's device order, not the process index, decides), one
+        contiguous block since each process's devices are neighbours on the mesh."""
+        shards = self.batch_sharded.addressable_devices_indices_map((global_batch,))
+        blocks = sorted({index[0].indices(global_batch)[:2] for index in shards.values()})
+        start, stop = blocks[0][0], blocks[-1][1]
+        if sum(end - begin for begin, end in blocks) != stop - start:
+            raise ValueError(f"this process's devices hold rows {blocks} of the batch, not one block")
+        return slice(start, stop)
 
 
 def make_data_parallel(config: ParallelConfig) -> DataParallel:
     """The batch mesh over ``config.devices`` devices (all when 0), after joining a multi-host job."""
     initialize(config)
     devices = jax.devices()
+    if config.devices and jax.process_count() > 1:
+        raise ValueError(f"parallel.devices={config.devices} with {jax.process_count()} processes: a multi-process "
+                         "run uses every device of every process (parallel.devices: 0)")
     if config.devices:
         if config.devices > len(devices):
             raise ValueError(f"parallel.devices={config.devices} but only {len(devices)} device(s) are available")

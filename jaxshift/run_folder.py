@@ -93,9 +93,9 @@ class RunFolder:
     def start(self, config: TrainConfig, keep_epochs: int) -> None:
         """Create the folder, remove what an interrupted write left (said on stderr), write config.yaml
         and keep the metrics lines of the first ``keep_epochs`` epochs (the ones not run again)."""
-        self.path.mkdir(parents=True, exist_ok=True)
         if not self.writer:
             return
+        self.path.mkdir(parents=True, exist_ok=True)
         for temporary, size in remove_stale_temporaries(self.path):
             print(f"{self.path}: removed {temporary.name} ({size / 2**20:.1f} MiB), left by a write that was interrupted",
                   file=sys.stderr)

@@ -36,7 +36,7 @@ from jaxshift.config import to_dict
 from jaxshift.data import ArraySubset, iterate, load_training_data, num_train_batches, train_batch_indices
 from jaxshift.files import pause_for_test
 from jaxshift.optim import learning_rate, make_sgd, trainable_names
-from jaxshift.parallel import DataParallel, make_data_parallel
+from jaxshift.parallel import DataParallel, initialize, make_data_parallel
 from jaxshift.progress import Progress
 from jaxshift.run_folder import RunFolder
 from jaxshift.scoring import fit_problems
@@ -56,6 +56,8 @@ class RunResult:
     summary_path: Path
     step_losses: tuple[float, ...]
     """Train loss of every step this call ran (not the resumed-over ones), for trajectory checks."""
+    epoch_val: tuple[dict[str, float], ...] = ()
+    """The validation metrics of every epoch this call ran (the same on every process of a multi-process run)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -88,7 +90,9 @@ class Prepared:
 
 def prepare(config: TrainConfig, run_dir: str | Path, resume: bool) -> Prepared:
     """Check ``config`` against its data, checkpoints and run folder (TrainingError naming what does
-    not fit) and load what the run starts from; nothing is written."""
+    not fit) and load what the run starts from; nothing is written. Joins the multi-process job
+    first (``parallel.distributed``), before anything starts JAX's backend."""
+    initialize(config.parallel)
     folder = RunFolder(run_dir)
     folder.check(config, resume)
     info, train, val = load_training_data(config.data)
@@ -99,12 +103,27 @@ def prepare(config: TrainConfig, run_dir: str | Path, resume: bool) -> Prepared:
                         _missing_patterns(config, train))
     if resume and folder.last_path.exists():
         _resume_from(prepared, folder.load_last())
+        _check_processes_agree(prepared)
         return prepared
     if resume:
         print(f"{folder.path}: no last.ckpt (the run stopped before its first epoch ended); starting it again at epoch 1",
               file=sys.stderr)
     _initial_weights(prepared)
     return prepared
+
+
+def _check_processes_agree(prepared: Prepared) -> None:
+    """A resumed multi-process run: TrainingError unless every process read the same last.ckpt
+    counters (each needs the run folder: a shared file system, or last.ckpt copied to every host)."""
+    if jax.process_count() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    mine = np.array([prepared.start_epoch, prepared.step], np.int64)
+    everyone = np.asarray(multihost_utils.process_allgather(mine))
+    if not (everyone == mine).all():
+        raise TrainingError(f"{prepared.folder.last_path}: the processes resume from different checkpoints "
+                            f"(epoch, step per process: {everyone.tolist()}); give every host the same run folder")
 
 
 def _model_config(config: TrainConfig, info: Any, train: ArraySubset) -> model.ModelConfig:
@@ -240,6 +259,7 @@ class _Loop:
     step_losses: list[float] = field(default_factory=list)
     rates: list[float] = field(default_factory=list)
     last_val: dict[str, float] = field(default_factory=dict)
+    epoch_val: list[dict[str, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -312,6 +332,7 @@ def _fit(config: TrainConfig, run_dir: Path, resume: bool) -> RunResult:
         metrics_path=folder.metrics_path,
         summary_path=folder.summary_path,
         step_losses=tuple(loop.step_losses),
+        epoch_val=tuple(loop.epoch_val),
     )
 
 
@@ -375,6 +396,7 @@ def _finish_epoch(prepared: Prepared, loop: _Loop, epoch: int, trained: _Epoch) 
     val = evaluate_arrays(prepared.model_config, loop.params, loop.state, prepared.val, data.val_batch_size,
                           prepared.parallel, data.prefetch)
     loop.last_val = val
+    loop.epoch_val.append(val)
     is_best = val["top1"] > prepared.best_val_top1
     if is_best:
         prepared.best_val_top1, prepared.best_epoch = val["top1"], epoch + 1

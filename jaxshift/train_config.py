@@ -98,8 +98,10 @@ class TrainConfig:
             raise ValueError(f"epochs must be >= 1, got {self.epochs}")
 
 
-# Fields a resumed run may change (how long and how loud), unlike anything that shapes the result.
-RESUMABLE_CHANGES: tuple[str, ...] = ("epochs", "progress")
+# Fields a resumed run may change (how long, how loud, and on which devices and processes: these
+# split the same global batch, so they change float summation order only), unlike anything that
+# shapes the result.
+RESUMABLE_CHANGES: tuple[str, ...] = ("epochs", "progress", "parallel")
 
 
 def load_train_config(path: str | Path, overrides: list[dict] | None = None) -> TrainConfig:
