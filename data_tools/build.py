@@ -50,7 +50,7 @@ from jaxshift.preprocess import (
     select_group,
 )
 from data_tools.splits import SplitConfig, apply_split, single_person_classes, summarize
-from data_tools.readers.common import unexpected_failure
+from data_tools.readers.common import shown, unexpected_failure
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import META_FIELDS, DatasetError, DatasetInfo, Sequence, open_dataset, write_dataset
 from jaxshift.progress import Progress
@@ -289,7 +289,7 @@ def _open_source(config: SourceConfig) -> _Source:
 
 def _option_error(error: Any, reader: str) -> BuildError:
     """A reader's OptionError as the config field it came from (``source.options.depth.intrinsics``)."""
-    return BuildError(f"source.options.{error.name}: got {error.value!r:.80}; expected {error.expected} (reader '{reader}')")
+    return BuildError(f"source.options.{error.name}: got {shown(error.value, 80)}; expected {error.expected} (reader '{reader}')")
 
 
 def _stored_splits(dataset: Any) -> Iterator[tuple[str, dict[str, str]]]:

@@ -22,6 +22,7 @@ from typing import Any, Literal, Mapping, Sequence as Seq
 
 import numpy as np
 
+from data_tools.readers.common import shown
 from jaxshift.skeleton import get_layout
 
 Rule = Literal["median", "min"]
@@ -98,7 +99,7 @@ class LiftOptionError(ValueError):
         self.field = field
         self.value = value
         self.expected = expected
-        super().__init__(f"{field or 'depth'}: got {value!r:.80}; expected {expected}")
+        super().__init__(f"{field or 'depth'}: got {shown(value, 80)}; expected {expected}")
 
     def __reduce__(self) -> tuple[type, tuple[str, Any, str]]:
         return (type(self), (self.field, self.value, self.expected))
