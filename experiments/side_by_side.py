@@ -445,8 +445,7 @@ def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: 
         settled = owner[variant].request(op="run", variant=variant, calls=1)["wall_s"]
         compile_s[variant], calls[variant] = first, _sample_calls(settled, min_sample_s)
     result = Comparison(case.name, case.num_joints, case.num_persons, case.frames, mode, batch, compile_s,
-                        {variant: [] for variant in VARIANTS})
-    result.worker_pids = {side: worker.pid for side, worker in workers.items()}
+                        {variant: [] for variant in VARIANTS}, {side: worker.pid for side, worker in workers.items()})
     read = lambda: snapshot(pids)  # noqa: E731
     for _ in range(repeats):
         for variant in VARIANTS:
