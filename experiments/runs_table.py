@@ -8,7 +8,8 @@ written by :mod:`experiments.pretrain` or :mod:`experiments.finetune`) and the f
 :mod:`experiments.evaluate` wrote for its ``best.ckpt`` (``metrics.json``; ``-`` for none). Prints a
 Markdown table and, with ``--out X.md``, writes it there and the same rows to ``X.csv``.
 
-Columns: epochs done, the best validation top-1 and its epoch, the evaluated top-1/top-5 and mean
+Columns (accuracies in percent): epochs done, the best validation top-1 and its epoch, the evaluated
+top-1/top-5 and mean
 class accuracy, the median seconds per epoch (the first epoch, which compiles, included in the
 total only), the median training samples per second, and the total of the epochs' wall times.
 """
@@ -45,8 +46,8 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def run_row(name: str, run_dir: str | Path, eval_dir: str | Path | None) -> dict[str, Any]:
-    """One table row (the keys of :data:`COLUMNS`) for the run in ``run_dir`` and, unless None, the
-    evaluation in ``eval_dir``; evaluated columns are None without one."""
+    """One table row (the keys of :data:`COLUMNS`, accuracies in percent) for the run in ``run_dir``
+    and, unless None, the evaluation in ``eval_dir``; evaluated columns are None without one."""
     run_dir = Path(run_dir)
     metrics_path = run_dir / "metrics.jsonl"
     if not metrics_path.is_file():
@@ -71,8 +72,9 @@ def run_row(name: str, run_dir: str | Path, eval_dir: str | Path | None) -> dict
     if eval_dir is not None:
         evaluation = _read_json(Path(eval_dir) / "metrics.json")
         try:
-            row["top1"], row["top5"] = evaluation["topk"]["1"], evaluation["topk"]["5"]
-            row["mean_class_accuracy"] = evaluation["mean_class_accuracy"]
+            # metrics.json holds fractions; the row holds every accuracy in percent, as metrics.jsonl does
+            row["top1"], row["top5"] = 100.0 * evaluation["topk"]["1"], 100.0 * evaluation["topk"]["5"]
+            row["mean_class_accuracy"] = 100.0 * evaluation["mean_class_accuracy"]
         except (KeyError, TypeError):
             raise TableError(f"{Path(eval_dir) / 'metrics.json'}: no topk 1/5 and mean_class_accuracy "
                              "(not written by experiments.evaluate?)") from None
@@ -88,7 +90,7 @@ def _cell(value: Any, digits: int) -> str:
 
 
 def markdown(rows: Sequence[dict[str, Any]]) -> str:
-    """The rows as a Markdown table; accuracies in percent with 2 decimals."""
+    """The rows as a Markdown table, accuracies with 2 decimals."""
     header = ("network | status | epochs | best val top-1 (epoch) | top-1 | top-5 | mean class acc. "
               "| s/epoch (median) | samples/s (median) | training h")
     lines = [f"| {header} |", "|" + "---|" * 10]
@@ -96,7 +98,7 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
         cells = [row["network"], row["status"], str(row["epochs"]),
                  f"{row['best_val_top1']:.2f} ({row['best_epoch']})",
                  _cell(row["top1"], 2), _cell(row["top5"], 2),
-                 _cell(None if row["mean_class_accuracy"] is None else 100.0 * row["mean_class_accuracy"], 2),
+                 _cell(row["mean_class_accuracy"], 2),
                  _cell(row["epoch_s_median"], 1), _cell(row["samples_per_s_median"], 1), _cell(row["train_hours"], 2)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
