@@ -9,9 +9,9 @@ written by :mod:`experiments.pretrain` or :mod:`experiments.finetune`) and the f
 Markdown table and, with ``--out X.md``, writes it there and the same rows to ``X.csv``.
 
 Columns (accuracies in percent): epochs done, the best validation top-1 and its epoch, the evaluated
-top-1/top-5 and mean
-class accuracy, the median seconds per epoch (the first epoch, which compiles, included in the
-total only), the median training samples per second, and the total of the epochs' wall times.
+top-1/top-5 and mean class accuracy, the median seconds per epoch (the first epoch, which compiles,
+counts in the total only), the median training samples per second, and the sum of the epochs' wall
+times.
 """
 
 from __future__ import annotations
