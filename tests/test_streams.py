@@ -243,5 +243,9 @@ def test_every_shipped_experiment_config_loads():
     assert set(fusion_config.networks) == set(INPUT_STREAMS)
     assert (fusion_config.subset, fusion_config.search_subset) == ("test", "val")
     assert fusion_config.ensembles["four_stream"].weights["equal"] == (0.25,) * 4
+    # The fusion reads what each stream config's evaluate commands write.
     for name, config in fusion_config.networks.items():
-        assert config.checkpoint == f"runs/nw_ucla_{name}/best.ckpt"
+        assert (config.scores, config.search_scores) == (f"results/nw_ucla_{name}/test/scores.npz",
+                                                         f"results/nw_ucla_{name}/val/scores.npz")
+        assert f"--out results/nw_ucla_{name}/test" in (folder / f"nw_ucla_{name}.yaml").read_text()
+        assert f"--out results/nw_ucla_{name}/val" in (folder / f"nw_ucla_{name}.yaml").read_text()

@@ -8,13 +8,17 @@
 #   searched  the simplex grid search, run on the held-out tenth of the TRAINING views
 #             (search_split/search_subset = xview_val/val, which no network trained on) and then
 #             applied unchanged to the test view. No weight is ever searched on the test view.
-# Instead of checkpoints, each network may come from the scores files experiments.evaluate wrote:
-#   joint: {scores: results/nw_ucla_joint/test/scores.npz, search_scores: results/nw_ucla_joint/val/scores.npz}
+# Each network is read from the scores files that the two experiments.evaluate commands in its stream
+# config write (test view and held-out val), so the committed results/ reproduce the report from a
+# clone, and a user's own runs replace them by rerunning those commands. To score checkpoints instead,
+# give each network {checkpoint: runs/nw_ucla_<stream>/best.ckpt, dataset: data/nw_ucla.h5} in a copy.
 networks:
-  joint: {checkpoint: runs/nw_ucla_joint/best.ckpt, dataset: data/nw_ucla.h5}
-  bone: {checkpoint: runs/nw_ucla_bone/best.ckpt, dataset: data/nw_ucla.h5}
-  joint_motion: {checkpoint: runs/nw_ucla_joint_motion/best.ckpt, dataset: data/nw_ucla.h5}
-  bone_motion: {checkpoint: runs/nw_ucla_bone_motion/best.ckpt, dataset: data/nw_ucla.h5}
+  joint: {scores: results/nw_ucla_joint/test/scores.npz, search_scores: results/nw_ucla_joint/val/scores.npz}
+  bone: {scores: results/nw_ucla_bone/test/scores.npz, search_scores: results/nw_ucla_bone/val/scores.npz}
+  joint_motion: {scores: results/nw_ucla_joint_motion/test/scores.npz,
+                 search_scores: results/nw_ucla_joint_motion/val/scores.npz}
+  bone_motion: {scores: results/nw_ucla_bone_motion/test/scores.npz,
+                search_scores: results/nw_ucla_bone_motion/val/scores.npz}
 split: xview_val
 subset: test
 search_split: xview_val

@@ -4,6 +4,8 @@
 # decay, batch 16 as CTR-GCN's NW-UCLA config, 65 epochs with lr x0.1 at 30 and 50), with one change that
 # keeps it general: the network is validated, and best.ckpt chosen, on the split's held-out tenth of the
 # training views (xview_val: val), never on the test view. No constant here was tuned on view 3.
+# No augmentation: the CTR-GCN family's ranges were tried on the joint stream, gained 2 of the 102
+# validation samples (within their noise) and underfit in 65 epochs (docs/results.md).
 # Input: data/nw_ucla.h5 (python -m data_tools.build data_tools/configs/nw_ucla.yaml), T = 52, kinect_v1.
 #   python -m experiments.pretrain experiments/configs/nw_ucla_bone.yaml --run-dir runs/nw_ucla_bone
 #   python -m experiments.evaluate runs/nw_ucla_bone/best.ckpt data/nw_ucla.h5 --split xview_val --subset test \
