@@ -482,8 +482,7 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion
             lines += [
                 f"Grid search (step {report['search']['step']}): {search['grid_points']} weightings in "
                 f"{search['seconds']:.3f} s including compilation, {search['seconds_compiled']:.4f} s compiled; "
-                f"best {_weights_text(search['best_weights'])}, top-1 shared by "
-                f"{search['grid_points_with_best_top1']} grid points.", "",
+                f"best {_weights_text(search['best_weights'])}, {_sharing(search)}.", "",
             ]
     if "table_6_8_rule" in report:
         section = report["table_6_8_rule"]
@@ -514,7 +513,7 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion
                 f"Grid search (step {report['search']['step']}) on {search['samples']} ({search['num_samples']} samples"
                 + (", held out from the reported ones" if search["held_out"] else ", the reported samples themselves")
                 + f"): {search['grid_points']} weightings, best {_weights_text(search['best_weights'])} with top-1 "
-                f"{100.0 * search['top1']:.2f} % there, shared by {search['grid_points_with_best_top1']} grid points.", "",
+                f"{100.0 * search['top1']:.2f} % there, {_sharing(search)}.", "",
             ]
     if "coverage_fusion" in report:
         section = report["coverage_fusion"]
@@ -529,6 +528,12 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2, confusion
             lines.append(f"- {name}: [{files['csv']}]({files['csv']}){png}")
         lines.append("")
     return lines
+
+
+def _sharing(search: dict[str, Any]) -> str:
+    """How many weightings reach the best top-1: a search whose best is shared is flat there."""
+    count = search["grid_points_with_best_top1"]
+    return "the only grid point with that top-1" if count == 1 else f"top-1 shared by {count} grid points"
 
 
 def write_outputs(report: dict[str, Any], scores: dict[str, Scores], out_dir: Path) -> dict[str, Any]:
