@@ -5,6 +5,8 @@
 #   python -m experiments.pretrain experiments/configs/nw_ucla_2d.yaml --run-dir runs/nw_ucla_2d
 #   python -m experiments.evaluate runs/nw_ucla_2d/best.ckpt data/nw_ucla_2d.h5 --split xview_val --subset test \
 #       --out results/nw_ucla_2d/test
+#   python -m experiments.evaluate runs/nw_ucla_2d/best.ckpt data/nw_ucla_2d.h5 --split xview_val --subset val \
+#       --out results/nw_ucla_2d/val
 data:
   path: data/nw_ucla_2d.h5
   split: xview_val
