@@ -247,5 +247,5 @@ def test_every_shipped_experiment_config_loads():
     for name, config in fusion_config.networks.items():
         assert (config.scores, config.search_scores) == (f"results/nw_ucla_{name}/test/scores.npz",
                                                          f"results/nw_ucla_{name}/val/scores.npz")
-        assert f"--out results/nw_ucla_{name}/test" in (folder / f"nw_ucla_{name}.yaml").read_text()
-        assert f"--out results/nw_ucla_{name}/val" in (folder / f"nw_ucla_{name}.yaml").read_text()
+        commands = (folder / f"nw_ucla_{name}.yaml").read_text()
+        assert f"--out results/nw_ucla_{name}/test" in commands and f"--out results/nw_ucla_{name}/val" in commands
