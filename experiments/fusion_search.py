@@ -34,6 +34,7 @@ import numpy as np
 
 from experiments import thesis
 from jaxshift import coverage_fusion, fusion, hand_rule, plots
+from jaxshift.coverage_fusion import CoverageRule
 from jaxshift.config import ConfigError, load_yaml, parse_overrides, to_dict
 from jaxshift.dataset import open_dataset
 from jaxshift.evaluate import Scores, compute_metrics, load_scores, save_scores, write_scores_csv
@@ -95,24 +96,6 @@ class EnsembleConfig:
 
 
 @dataclass(frozen=True)
-class CoverageFusionConfig:
-    """Coverage-weighted fusion of ``networks`` (each from a checkpoint and its dataset, whose masks
-    give the coverage). weights: a fixed weighting reported beside the searched one (default equal)."""
-
-    networks: tuple[str, ...] = ("body", "left_hand", "right_hand")
-    weights: tuple[float, ...] | None = None
-
-    def __post_init__(self) -> None:
-        if len(self.networks) < 1 or len(set(self.networks)) != len(self.networks):
-            raise ValueError(f"networks: give distinct networks, got {list(self.networks)}")
-        if self.weights is not None:
-            fusion.check_weights(self.weights, len(self.networks), what="coverage_fusion.weights")
-
-    def fixed_weights(self) -> tuple[float, ...]:
-        return self.weights if self.weights is not None else hand_rule.renormalised((1.0 / len(self.networks),) * len(self.networks))
-
-
-@dataclass(frozen=True)
 class SearchConfig:
     enabled: bool = True
     step: float = 0.01
@@ -133,7 +116,7 @@ class FusionSearchConfig:
     body_hands: BodyHandsConfig | None = field(default_factory=BodyHandsConfig)
     body_left_right: BodyLeftRightConfig | None = field(default_factory=BodyLeftRightConfig)
     ensembles: dict[str, EnsembleConfig] = field(default_factory=dict)
-    coverage_fusion: CoverageFusionConfig | None = None
+    coverage_fusion: CoverageRule | None = None
     search: SearchConfig = field(default_factory=SearchConfig)
     search_split: str | None = None
     search_subset: str | None = None
@@ -580,6 +563,8 @@ def recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, ba
         rules.append(("body_left_right", (rule.body, rule.left, rule.right)))
     if config.body_hands is not None:
         rules.append(("body_hands", (config.body_hands.body, config.body_hands.hands)))
+    if config.coverage_fusion is not None:
+        rules.append(("coverage", config.coverage_fusion.networks))
     usable = [(kind, names) for kind, names in rules if all(config.networks[n].checkpoint for n in names)]
     if not usable:
         return None, "no recognition.yaml: the fused networks come from scores files, not checkpoints"
@@ -602,11 +587,14 @@ def recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, ba
         "window": {"seconds": round(float(np.median(spans)), 3) if len(spans) and np.median(spans) > 0 else 1.0},
         "combine": usable[0][0],
     }
+    sections = {"body_left_right": "table_6_8_rule", "body_hands": "table_6_7", "coverage": "coverage_fusion"}
     for kind, _ in usable:
-        spec = to_dict(getattr(config, kind))
-        search = report.get("table_6_8_rule" if kind == "body_left_right" else "table_6_7", {}).get("search")
+        spec = to_dict(config.coverage_fusion if kind == "coverage" else getattr(config, kind))
+        search = report.get(sections[kind], {}).get("search")
         if search is not None and kind == "body_left_right":
             spec["weights"] = search["best_weights"]
+        elif search is not None and kind == "coverage":
+            spec["weights"] = list(hand_rule.renormalised(tuple(search["best_weights"][n] for n in spec["networks"])))
         elif search is not None:
             spec["weights"] = list(hand_rule.renormalised(tuple(search["best_weights"][n] for n in (spec["body"], spec["hands"]))))
         data[kind] = spec
@@ -628,7 +616,8 @@ def write_recognition_config(config: FusionSearchConfig, report: dict[str, Any],
     build(RecognitionConfig, data, source=str(path))  # what recognize will load must load
     header = (f"# Live recognition with this run's networks: python -m experiments.recognize {path} --stdin\n"
               f"# Written by experiments.fusion_search ({note}); preprocess: as the group datasets record it;\n"
-              f"# window: the body samples' median time span. combine: body_left_right or body_hands.\n")
+              f"# window: the body samples' median time span. combine: the first rule whose networks have checkpoints\n"
+              f"# (body_left_right, body_hands, coverage); the others are kept to switch to.\n")
     path.write_text(header + yaml.safe_dump(data, sort_keys=False))
     print(f"wrote {path}", file=sys.stderr)
     return path

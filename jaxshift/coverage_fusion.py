@@ -16,6 +16,31 @@ import numpy as np
 
 from jaxshift.evaluate import Scores, format_ids
 from jaxshift.fusion import FusionError, SearchResult, check_compatible, check_weights, search_stacked, weighted_sum
+from jaxshift.hand_rule import renormalised
+
+
+@dataclass(frozen=True)
+class CoverageRule:
+    """Which networks a coverage-weighted fusion weighs, and with what: the ``coverage_fusion``
+    section of ``experiments.fusion_search`` and the ``coverage`` combine of live recognition.
+
+    networks: names, in the order the weights follow; weights: one per network, >= 0, summing to 1
+    (default equal).
+    """
+
+    networks: tuple[str, ...] = ("body", "left_hand", "right_hand")
+    weights: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.networks) < 1 or len(set(self.networks)) != len(self.networks):
+            raise ValueError(f"networks: give distinct networks, got {list(self.networks)}")
+        if self.weights is not None:
+            check_weights(self.weights, len(self.networks), what="weights")
+
+    def fixed_weights(self) -> tuple[float, ...]:
+        """The configured weights, else equal ones summing to exactly 1."""
+        count = len(self.networks)
+        return self.weights if self.weights is not None else renormalised((1.0 / count,) * count)
 
 
 def sample_coverage(mask: np.ndarray, filled: np.ndarray | None = None) -> float:

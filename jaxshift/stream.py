@@ -25,6 +25,10 @@ scores are combined as the config says:
   and weights as :func:`jaxshift.hand_rule.hand_rule_fuse`) through a
   :class:`jaxshift.realtime.EnsembleDecider`; body invalid -> ``unknown``; no hand valid ->
   ``unknown`` with ``no_hand_valid: exclude`` (the thesis's set), the body alone with ``body``.
+* ``coverage``: every listed network whose group is valid, each weighted by its weight times its
+  coverage, the share of its group's joint-frames seen (not gap-filled) in the window's sample
+  (:func:`jaxshift.coverage_fusion.sample_coverage`, the weighting ``experiments.fusion_search``
+  and ``experiments.partial`` measure offline); no group valid -> ``unknown``.
 
 A decision is never carried over: a window that cannot be decided gives ``label == "unknown"`` and
 the reason. Two options, both off by default: ``smoothing`` (an exponential moving average of the
@@ -52,6 +56,7 @@ import numpy as np
 
 from jaxshift import checkpoint, inference
 from jaxshift.config import load_yaml
+from jaxshift.coverage_fusion import CoverageRule, sample_coverage
 from jaxshift.data import with_validity
 from jaxshift.dataset import make_sequence
 from jaxshift.scoring import checkpoint_stream, checkpoint_validity_channel, fit_problems
@@ -168,8 +173,8 @@ class RecognitionConfig:
     preprocess: the training data's preprocessing (``data_tools.build`` records it in every group
         dataset; fusion_search copies it from there).
     window: the sliding window (frames or seconds).
-    combine: ``single`` (the network named ``single``, or the only one), ``body_hands`` or
-        ``body_left_right`` (their sections say which networks and weights).
+    combine: ``single`` (the network named ``single``, or the only one), ``body_hands``,
+        ``body_left_right`` or ``coverage`` (their sections say which networks and weights).
     min_confidence: a joint is observed when its confidence exceeds this (the readers' rule).
     smoothing: 0 = off; else each decided frame's fused scores are ``smoothing * previous +
         (1 - smoothing) * current``, restarted after an unknown.
@@ -179,10 +184,11 @@ class RecognitionConfig:
     networks: dict[str, str]
     preprocess: PreprocessConfig
     window: WindowConfig
-    combine: Literal["single", "body_hands", "body_left_right"] = "single"
+    combine: Literal["single", "body_hands", "body_left_right", "coverage"] = "single"
     single: str | None = None
     body_hands: BodyHandsRule | None = None
     body_left_right: HandRule | None = None
+    coverage: CoverageRule | None = None
     min_confidence: float = 0.0
     smoothing: float = 0.0
     min_score: float = 0.0
@@ -221,6 +227,8 @@ class RecognitionConfig:
         if self.combine == "body_hands":
             rule = self.body_hands
             return {"body_hands.body": rule.body, "body_hands.hands": rule.hands}
+        if self.combine == "coverage":
+            return {f"coverage.networks[{index}]": name for index, name in enumerate(self.coverage.networks)}
         rule = self.body_left_right
         return {"body_left_right.body": rule.body, "body_left_right.left": rule.left,
                 "body_left_right.right": rule.right}
@@ -235,6 +243,15 @@ def load_config(path: str | Path, overrides: dict | None = None) -> RecognitionC
 
 
 @dataclass(frozen=True)
+class GroupInput:
+    """One network's input from a window: x (1, M, T, V, C) as its training loader fed it, and the
+    share of its joint group's joint-frames seen there (:func:`jaxshift.coverage_fusion.sample_coverage`)."""
+
+    x: np.ndarray
+    coverage: float
+
+
+@dataclass(frozen=True)
 class Decision:
     """The decision on one frame's window.
 
@@ -242,8 +259,10 @@ class Decision:
     fused: (K,) the combined (and, with smoothing, smoothed) scores, None when no network could run.
     scores: network name -> (K,) softmax of each network whose group was valid.
     valid: network name -> whether its group was valid in the window.
-    case: which validity case decided: the Algorithm 1 branch, ``body+hands``, ``single``, or for
-        an unknown ``<network>_invalid`` / ``no_hand_valid`` / ``below_min_score``.
+    case: which validity case decided: the Algorithm 1 branch, ``body+hands``, ``single``,
+        ``coverage``, or for an unknown ``<network>_invalid`` / ``no_hand_valid`` / ``none_valid`` /
+        ``below_min_score``.
+    coverage: network name -> its coverage in the window (0 where its group was not valid).
     span: (first, last) timestamp of the window's frames; frames: how many it held.
     latency: seconds from the frame's arrival in :meth:`Stream.push` to this decision.
     """
@@ -259,6 +278,7 @@ class Decision:
     span: tuple[float, float]
     frames: int
     latency: float
+    coverage: dict[str, float] = field(default_factory=dict)
 
     @property
     def decided(self) -> bool:
@@ -279,6 +299,7 @@ class Decision:
             "fused": values(self.fused),
             "scores": {name: values(array) for name, array in self.scores.items()},
             "valid": dict(self.valid),
+            "coverage": {name: round(float(value), 7) for name, value in self.coverage.items()},
             "span": list(self.span),
             "frames": self.frames,
             "latency_ms": round(1000.0 * self.latency, 4),
@@ -429,8 +450,14 @@ class Recogniser:
         return np.zeros((1, config.num_persons, self.frames, config.num_joints, config.in_channels), np.float32)
 
     def model_input(self, name: str, window: Any) -> np.ndarray | str:
-        """Network ``name``'s input (1, M, T, V, 3) from a raw wholebody window sequence
+        """Network ``name``'s input (1, M, T, V, C) from a raw wholebody window sequence
         (:class:`jaxshift.dataset.Sequence`, M = 1), or the reason its group is not valid there."""
+        prepared = self.group_input(name, window)
+        return prepared if isinstance(prepared, str) else prepared.x
+
+    def group_input(self, name: str, window: Any) -> GroupInput | str:
+        """Network ``name``'s :class:`GroupInput` from a raw wholebody window sequence, or the reason
+        its group is not valid there."""
         try:
             sample = preprocess(window, WHOLEBODY, self.groups[name], self.config.preprocess)
         except PreprocessError as error:
@@ -444,19 +471,21 @@ class Recogniser:
         observed[0, 0] = sample.mask[:, 0]
         x[0, 0] = np.where(observed[0, 0, ..., None], sample.joints[:, 0], np.float32(0.0))
         stream, validity = self.inputs[name]
+        coverage = sample_coverage(sample.mask, sample.filled)
         if stream != "joint":
             x, observed = input_stream(x, get_layout(self.groups[name]), stream, observed, fill=0.0)
-        return with_validity(x, observed) if validity else x
+        return GroupInput(with_validity(x, observed) if validity else x, coverage)
 
-    def model_inputs(self, window: Any) -> dict[str, np.ndarray | str]:
-        """:meth:`model_input` of every network used, by name."""
-        return {name: self.model_input(name, window) for name in self.networks}
+    def model_inputs(self, window: Any) -> dict[str, GroupInput | str]:
+        """:meth:`group_input` of every network used, by name."""
+        return {name: self.group_input(name, window) for name in self.networks}
 
-    def decide(self, inputs: Mapping[str, np.ndarray | str]) -> tuple[np.ndarray | None, dict[str, np.ndarray], str, str]:
+    def decide(self, prepared: Mapping[str, GroupInput | str]) -> tuple[np.ndarray | None, dict[str, np.ndarray], str, str]:
         """(fused, scores, case, reason) from each used network's input or invalidity reason
-        (:meth:`model_input`); ``fused`` is None when the window cannot be decided."""
+        (:meth:`model_inputs`); ``fused`` is None when the window cannot be decided."""
         config = self.config
-        valid = {name: not isinstance(value, str) for name, value in inputs.items()}
+        valid = {name: not isinstance(value, str) for name, value in prepared.items()}
+        inputs = {name: value.x if valid[name] else value for name, value in prepared.items()}
 
         def invalid(name: str) -> tuple[None, dict, str, str]:
             return None, {}, f"{name}_invalid", f"{name}: {inputs[name]}"
@@ -482,6 +511,19 @@ class Recogniser:
             scores = {name: self._scorers[name](inputs[name]) for name in (rule.body, rule.hands)}
             fused = np.float32(rule.weights[0]) * scores[rule.body] + np.float32(rule.weights[1]) * scores[rule.hands]
             return fused, scores, "body+hands", ""
+        if config.combine == "coverage":
+            rule = config.coverage
+            seen = [name for name in rule.networks if valid[name] and prepared[name].coverage > 0]
+            if not seen:
+                return None, {}, "none_valid", "no network saw its joint group (" + "; ".join(
+                    f"{name}: {inputs[name] if not valid[name] else 'nothing seen'}" for name in rule.networks) + ")"
+            scores = {name: self._scorers[name](inputs[name]) for name in seen}
+            # The offline fusion's float32 sum (coverage_fusion.coverage_fuse), in the networks' order.
+            fused = np.zeros(len(self.class_names), np.float32)
+            for name, weight in zip(rule.networks, rule.fixed_weights()):
+                if name in scores:
+                    fused += np.float32(weight) * (np.float32(prepared[name].coverage) * scores[name])
+            return fused, scores, "coverage", ""
         (name,) = inputs
         if not valid[name]:
             return invalid(name)
@@ -604,6 +646,7 @@ class Stream:
             fused=fused,
             scores=scores,
             valid={name: not isinstance(value, str) for name, value in inputs.items()},
+            coverage={name: 0.0 if isinstance(value, str) else value.coverage for name, value in inputs.items()},
             case=case,
             timestamp=float(times[-1]),
             span=(float(times[0]), float(times[-1])),

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from data_tools.build import BuildConfig, SourceConfig, build_datasets
-from jaxshift import checkpoint, fusion, hand_rule, model, stream
+from jaxshift import checkpoint, coverage_fusion, fusion, hand_rule, model, stream
 from jaxshift.config import ConfigError, build, to_dict
 from jaxshift.dataset import DatasetInfo, make_sequence, open_dataset, write_dataset
 from jaxshift.scoring import score_checkpoint
+from jaxshift.gaps import GapConfig
 from jaxshift.preprocess import PreprocessConfig
 from jaxshift.realtime import Network
 from jaxshift.skeleton import get_layout
@@ -24,6 +25,9 @@ GROUPS = ("body", "left_hand", "right_hand", "hands")
 FRAMES = 8  # the networks' T
 WINDOW = 12  # frames in the live window
 PREPROCESS = PreprocessConfig(num_frames=FRAMES, min_complete_frames=3)
+# Partial skeletons: short gaps filled, a briefly lost hand re-attached, incomplete frames kept.
+PARTIAL = PreprocessConfig(num_frames=FRAMES, min_complete_frames=3, partial=True,
+                           gaps=GapConfig(max_gap=2, reattach_hands=True, max_hand_gap=3))
 WHOLEBODY = get_layout("wholebody")
 LEFT = list(WHOLEBODY.groups["left_hand"])
 RIGHT = list(WHOLEBODY.groups["right_hand"])
@@ -65,6 +69,33 @@ def save_network(path: Path, group: str, seed: int, *, stream: str = "joint", va
     return checkpoint.save(path, params=params, state=state, meta=meta)
 
 
+def partial_recording() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`recording` with joints lost as a pose stack loses them: the right hand for 2 frames
+    (re-attached), a left finger joint every 4th frame (interpolated), a right fingertip over frames
+    8-19 and a knee over 20-29 (too long to fill: the frames stay incomplete)."""
+    joints, mask, frame_time = recording()
+    mask = mask.copy()
+    mask[4:6, 0, RIGHT] = False
+    mask[::4, 0, LEFT[3]] = False
+    mask[8:20, 0, RIGHT[-1]] = False
+    mask[20:30, 0, 10] = False
+    return joints, mask, frame_time
+
+
+def offline_windows(tmp_path: Path, prefix: str, checkpoints: dict[str, str], groups: tuple[str, ...],
+                    frames: tuple[np.ndarray, np.ndarray, np.ndarray], preprocess: PreprocessConfig) -> dict:
+    """Every live window of a recording built as a raw sample with data_tools.build (group datasets
+    ``prefix{group}.h5``), and each group's offline scores (jaxshift.scoring)."""
+    joints, mask, frame_time = frames
+    windows = [make_sequence(f"w{k:02d}", joints[max(0, k - WINDOW + 1):k + 1], mask[max(0, k - WINDOW + 1):k + 1],
+                             frame_time[max(0, k - WINDOW + 1):k + 1], label=0) for k in range(len(frame_time))]
+    raw = write_dataset(tmp_path / f"{prefix}windows.h5", windows, DatasetInfo("wholebody", 1, CLASSES, "test windows"))
+    build_datasets(BuildConfig(SourceConfig(str(raw)), str(tmp_path / f"{prefix}{{group}}.h5"), groups=groups,
+                               preprocess=preprocess), show_progress=False)
+    return {group: score_checkpoint(checkpoints[group], tmp_path / f"{prefix}{group}.h5", batch_size=8, name=group)
+            for group in groups}
+
+
 @lru_cache(maxsize=None)
 def world(tmp: str) -> dict:
     """Checkpoints, the recording, and the offline scores of every live window (built with
@@ -72,15 +103,9 @@ def world(tmp: str) -> dict:
     tmp_path = Path(tmp)
     checkpoints = {group: str(save_network(tmp_path / f"{group}.ckpt", group, seed))
                    for seed, group in enumerate(GROUPS)}
-    joints, mask, frame_time = recording()
-    windows = [make_sequence(f"w{k:02d}", joints[max(0, k - WINDOW + 1):k + 1], mask[max(0, k - WINDOW + 1):k + 1],
-                             frame_time[max(0, k - WINDOW + 1):k + 1], label=0) for k in range(len(frame_time))]
-    raw = write_dataset(tmp_path / "windows.h5", windows, DatasetInfo("wholebody", 1, CLASSES, "test windows"))
-    build_datasets(BuildConfig(SourceConfig(str(raw)), str(tmp_path / "{group}.h5"), groups=GROUPS,
-                               preprocess=PREPROCESS), show_progress=False)
-    offline = {group: score_checkpoint(checkpoints[group], tmp_path / f"{group}.h5", batch_size=8, name=group)
-               for group in GROUPS}
-    return {"checkpoints": checkpoints, "recording": (joints, mask, frame_time), "offline": offline, "tmp": tmp_path}
+    frames = recording()
+    offline = offline_windows(tmp_path, "", checkpoints, GROUPS, frames, PREPROCESS)
+    return {"checkpoints": checkpoints, "recording": frames, "offline": offline, "tmp": tmp_path}
 
 
 @pytest.fixture(scope="module")
@@ -211,6 +236,43 @@ def test_a_bone_network_with_a_validity_channel_is_fed_as_its_training_loader_fe
     x = live.model_input("bone", window)
     assert x.shape == (1, 1, FRAMES, 15, 4) and np.all(x[..., 3] == 1)  # complete: validity all ones
     assert np.all(x[0, 0, :, 1, :3] == 0) and np.any(x[0, 0, :, 0, :3] != 0)  # the neck (root) has no bone
+
+
+def test_coverage_replay_of_partial_skeletons_decides_as_the_offline_coverage_fusion(shared_world: dict) -> None:
+    # The same machinery live and offline: gap filling, partial frames and the coverage weighting.
+    tmp, checkpoints = shared_world["tmp"], shared_world["checkpoints"]
+    groups, weights = ("body", "left_hand", "right_hand"), (0.5, 0.3, 0.2)
+    frames = partial_recording()
+    offline = offline_windows(tmp, "partial_", checkpoints, groups, frames, PARTIAL)
+    seen = [fusion_search_coverage(tmp / f"partial_{group}.h5") for group in groups]
+    ids = [f"w{k:02d}" for k in range(len(frames[2]))]
+    cases = coverage_fusion.coverage_cases([offline[g] for g in groups], seen, sample_ids=ids, labels=np.zeros(len(ids)))
+    fused = coverage_fusion.coverage_fuse(cases, weights)
+    data = {"networks": {g: checkpoints[g] for g in groups}, "preprocess": to_dict(PARTIAL),
+            "window": {"frames": WINDOW}, "combine": "coverage",
+            "coverage": {"networks": list(groups), "weights": list(weights)}}
+    live = stream.Recogniser(build(stream.RecognitionConfig, data))
+    decisions = [live.push(frame) for frame in stream.frames_from_sequence(*frames)]
+    assert [k for k, d in enumerate(decisions) if d.decided] == [int(s[1:]) for s in fused.sample_ids]
+    for row, sample_id in enumerate(fused.sample_ids):
+        decision = decisions[int(sample_id[1:])]
+        np.testing.assert_allclose(decision.fused, fused.scores[row], atol=1e-5)
+        assert decision.case == "coverage"
+        for network, group in enumerate(groups):
+            assert decision.coverage[group] == pytest.approx(float(cases.select([sample_id]).coverage[network, 0]))
+    coverages = np.array([[d.coverage[g] for g in groups] for d in decisions])
+    # Partly seen groups take part with less weight; a hand that is gone counts 0.
+    assert np.any((coverages > 0) & (coverages < 1), axis=0).all()
+    assert decisions[-1].coverage["right_hand"] == 0.0 and not decisions[-1].valid["right_hand"]
+    assert decisions[0].label == "unknown" and decisions[0].case == "none_valid"
+    assert "no network saw its joint group (body: " in decisions[0].reason
+    assert decisions[20].to_dict()["coverage"] == {g: pytest.approx(decisions[20].coverage[g]) for g in groups}
+
+
+def fusion_search_coverage(path: Path) -> dict[str, float]:
+    from experiments.fusion_search import dataset_coverage
+
+    return dataset_coverage(path, None, None)
 
 
 def test_window_in_seconds_and_timestamps_must_increase(shared_world: dict) -> None:
@@ -350,3 +412,21 @@ def test_fusion_search_writes_a_recognition_config_that_loads(shared_world: dict
     # It drives the recogniser (a window of the written length).
     written = replay(recogniser(shared_world, "body_left_right").reconfigured(loaded), shared_world)
     assert sum(d.decided for d in written) > 10
+
+
+def test_fusion_search_writes_the_coverage_fusion_with_its_searched_weights(shared_world: dict) -> None:
+    from experiments import fusion_search
+
+    tmp = shared_world["tmp"]
+    groups = ("body", "left_hand", "right_hand")
+    networks = {group: {"checkpoint": shared_world["checkpoints"][group], "dataset": str(tmp / f"{group}.h5")}
+                for group in groups}
+    config = build(fusion_search.FusionSearchConfig, {
+        "networks": networks, "split": None, "subset": None, "out_dir": str(tmp / "coverage_fusion"),
+        "body_left_right": None, "body_hands": None, "coverage_fusion": {"networks": list(groups)}})
+    (tmp / "coverage_fusion").mkdir(exist_ok=True)
+    searched = {"coverage_fusion": {"search": {"best_weights": {"body": 0.6, "left_hand": 0.25, "right_hand": 0.15}}}}
+    loaded = stream.load_config(fusion_search.write_recognition_config(config, searched))
+    assert loaded.combine == "coverage" and loaded.coverage.networks == groups
+    assert loaded.coverage.weights == pytest.approx((0.6, 0.25, 0.15)) and sum(loaded.coverage.weights) == 1.0
+    assert loaded.networks == {group: shared_world["checkpoints"][group] for group in groups}
