@@ -15,7 +15,10 @@ first made from a clean dataset and another's missing patterns by :mod:`data_too
    ``coverage`` (every network weighted by the share of its group it saw, weights searched);
 4. ``report.json`` / ``report.md``: per method, coverage (the share of the evaluation sequences
    that get a decision) and top-1 on all of them (no decision = wrong), on the decided ones, and on
-   the sequences the ``baseline`` method (the discard rule) decides.
+   the sequences the ``baseline`` method (the discard rule) decides;
+5. ``recognition/<method>.yaml`` per method: the live recogniser (``jaxshift.stream``) deciding as
+   the method does (its networks, its preprocessing, its fusion and weights), for groups of the
+   wholebody layout that live frames carry, one stream per group.
 
 ``--coverage-only`` builds and reports coverage alone, training nothing.
 
@@ -43,6 +46,7 @@ from data_tools.splits import SplitConfig, apply_split
 from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, dataset_coverage, percent_text
 from jaxshift import coverage_fusion, fusion, hand_rule
 from jaxshift.config import ConfigError, build, load_yaml, merge, parse_overrides, read_yaml, to_dict
+from jaxshift.skeleton import get_layout
 from jaxshift.dataset import META_FIELDS, open_dataset
 from jaxshift.evaluate import Scores
 from jaxshift.scoring import score_checkpoint
@@ -261,6 +265,67 @@ def decide(config: PartialConfig, base: Path, name: str, scores: dict[str, Score
     return hand_rule.hand_rule_fuse(cases, weights, name=name), detail
 
 
+def recognition_config(config: PartialConfig, base: Path, name: str, detail: dict[str, Any],
+                       checkpoints: dict[str, Path]) -> dict[str, Any] | str:
+    """``jaxshift.stream.RecognitionConfig`` data deciding live as method ``name`` decided offline
+    (``detail``: its entry of the report, with the weights it used), or why there is none.
+
+    checkpoints: group -> best.ckpt. The window spans the median time of the first group's samples."""
+    wholebody = get_layout("wholebody")
+    known = ["wholebody", *sorted(wholebody.groups)]
+    foreign = [group for group in config.groups if group not in known]
+    if foreign:
+        return f"not written: live recognition takes wholebody frames, and {foreign} are not its groups ({known})"
+    if len(config.streams) != 1:
+        return f"not written: live recognition feeds one network per group, this protocol trains {len(config.streams)} streams"
+    with open_dataset(dataset_path(config, base, name, config.groups[0])) as dataset:
+        spans = [sample.frame_time[-1] - sample.frame_time[0] for sample in dataset]
+    median = float(np.median(spans)) if spans else 0.0
+    data: dict[str, Any] = {
+        "networks": {group: str(checkpoints[group]) for group in config.groups},
+        "preprocess": to_dict(method_preprocess(config, config.methods[owner(config, name)])),
+        "window": {"seconds": round(median, 3) if median > 0 else 1.0},
+    }
+    if detail["fusion"] == "coverage":
+        data |= {"combine": "coverage", "coverage": {"networks": list(config.groups),
+                                                     "weights": [detail["weights"][g] for g in config.groups]}}
+    elif detail["fusion"] == "algorithm1":
+        data |= {"combine": "body_left_right", "body_left_right": to_dict(config.hand_rule) | {"weights": detail["weights"]}}
+    else:
+        data |= {"combine": "single", "single": config.groups[0]}
+    return data
+
+
+def write_recognition_configs(config: PartialConfig, base: Path, details: dict[str, dict[str, Any]],
+                              networks: dict[str, dict[str, dict[str, Path]]]) -> dict[str, str]:
+    """``out_dir/recognition/<method>.yaml`` for every method (:func:`recognition_config`);
+    method -> the path written, or why none was."""
+    import yaml
+
+    from jaxshift.stream import RecognitionConfig
+
+    folder = _out(config, base) / "recognition"
+    written: dict[str, str] = {}
+    for name, detail in details.items():
+        stream = config.streams[0]
+        checkpoints = {group: networks[owner(config, name)][group][stream] for group in config.groups}
+        data = recognition_config(config, base, name, detail, checkpoints)
+        if isinstance(data, str):
+            written[name] = data
+            continue
+        path = folder / f"{name}.yaml"
+        build(RecognitionConfig, data, source=str(path))  # what recognize will load must load
+        folder.mkdir(parents=True, exist_ok=True)
+        header = (f"# Live recognition deciding as method '{name}' of {config.title!r} (experiments.partial):\n"
+                  f"#   python -m experiments.recognize {path} --stdin\n"
+                  "# preprocess: the method's; weights: the ones its report row used; window: the median time\n"
+                  "# span of its first group's samples.\n")
+        with atomic_write(path) as partial_file:
+            partial_file.write_text(header + yaml.safe_dump(data, sort_keys=False))
+        written[name] = str(path)
+    return written
+
+
 def method_row(name: str, decided: Scores, ids: np.ndarray, kept: set[str]) -> dict[str, Any]:
     """Coverage and top-1 of one method on all evaluation sequences and on the baseline's kept ones."""
     known = set(ids.tolist())
@@ -346,6 +411,11 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
         report["methods"][name]["group_coverage"] = {
             group: 100.0 * len(set(scores[group].sample_ids.tolist()) & set(ids.tolist())) / len(ids) if len(ids) else None
             for group in config.groups}
+        # ... and its own top-1 there (Table 6.6's figure: each network on the samples it holds).
+        report["methods"][name]["group_top1"] = {
+            group: None if coverage_only or not len(scores[group]) else
+            100.0 * float(np.mean(scores[group].predictions == scores[group].labels))
+            for group in config.groups}
     kept = set(decisions[config.baseline].sample_ids.tolist())
     report["rows"] = [method_row(name, decisions[name], ids, kept) for name in config.methods]
     if coverage_only:
@@ -354,6 +424,8 @@ def run(config: PartialConfig, *, base: Path = Path("."), show_progress: bool = 
             row.update(top1_all=None, top1_decided=None, top1_kept=None)
     report["baseline"] = config.baseline
     report["class_names"] = list(class_names)
+    if not coverage_only:
+        report["recognition"] = write_recognition_configs(config, base, report["methods"], networks)
     stem = "report_coverage" if coverage_only else "report"
     with atomic_write(out / f"{stem}.json") as partial:
         partial.write_text(json.dumps(report, indent=2, default=str) + "\n")
@@ -394,6 +466,13 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2) -> list[s
         shares = report["methods"][row["method"]]["group_coverage"]
         lines.append(f"| {row['method']} | " + " | ".join(percent_text(shares[g]) for g in groups) + " |")
     lines.append("")
+    if any(value is not None for row in rows for value in report["methods"][row["method"]].get("group_top1", {}).values()):
+        lines += ["Top-1 of each network on the evaluation sequences its group dataset holds, %:", "",
+                  "| Method | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
+        for row in rows:
+            top1 = report["methods"][row["method"]]["group_top1"]
+            lines.append(f"| {row['method']} | " + " | ".join(percent_text(top1[g]) for g in groups) + " |")
+        lines.append("")
     if "corrupt" in report:
         worst = sorted(report["corrupt"]["missing_percent_per_joint"].items(), key=lambda item: -item[1]["output"])[:5]
         text = ", ".join(f"{name} {rates['output']:.1f} % (pattern {rates['from']} {rates['patterns']:.1f} %)"
@@ -423,6 +502,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("\n".join(report_markdown(report)))
     stem = "report_coverage" if args.coverage_only else "report"
     print(f"wrote {Path(config.out_dir) / f'{stem}.md'} and {Path(config.out_dir) / f'{stem}.json'}")
+    for name, written in report.get("recognition", {}).items():
+        print(f"live recognition of {name}: {written}")
     return 0
 
 

@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from experiments import partial
+from jaxshift import stream
 from jaxshift.config import ConfigError, build
 from jaxshift.dataset import DatasetInfo, make_sequence, open_dataset, write_dataset
 from jaxshift.skeleton import get_layout
@@ -99,6 +100,27 @@ def test_the_protocol_reports_each_methods_coverage_exactly(world: Path) -> None
     assert report["methods"]["gap_filling"]["group_coverage"] == {"body": 60.0}
     text = (world / "out" / "report.md").read_text()
     assert "| discard | single network | 40.00 |" in text
+    # One group decides alone: its network's own top-1 is the method's top-1 on what it decides.
+    for name in ("discard", "gap_filling", "mask_aware"):
+        assert report["methods"][name]["group_top1"]["body"] == pytest.approx(rows[name]["top1_decided"])
+    assert "Top-1 of each network on the evaluation sequences its group dataset holds" in text
+    # Each method's live recognition config decides as the method did: its networks, preprocessing, fusion.
+    recognition = {name: stream.load_config(path) for name, path in report["recognition"].items()}
+    assert set(recognition) == set(rows)
+    discard, fused = recognition["discard"], recognition["generalised_fusion"]
+    assert discard.combine == "single" and not discard.preprocess.partial and discard.preprocess.gaps.max_gap == 0
+    assert fused.combine == "coverage" and fused.coverage.networks == ("body",) and fused.coverage.weights == (1.0,)
+    assert fused.preprocess.partial and fused.preprocess.gaps.max_gap == 4
+    assert Path(fused.networks["body"]) == world / "out" / "runs" / "mask_aware" / "body_joint" / "best.ckpt"
+    # ... and drives the recogniser: an evaluation sequence's body in wholebody frames, hands unseen.
+    with open_dataset(world / "raw.h5") as dataset:
+        sample = next(s for s in dataset if s.sample_id == "eval3_edge_gap")
+    joints = np.zeros((FRAMES, 1, 39, 3), np.float32)
+    mask = np.zeros((FRAMES, 1, 39), bool)
+    joints[:, :, :BODY.num_joints], mask[:, :, :BODY.num_joints] = np.nan_to_num(sample.joints), sample.mask
+    live = stream.Recogniser(fused)
+    decisions = [live.push(frame) for frame in stream.frames_from_sequence(joints, mask, sample.frame_time)]
+    assert decisions[-1].decided and decisions[-1].case == "coverage" and 0 < decisions[-1].coverage["body"] < 1
     # A second run reuses the builds and the finished runs and reports the same table.
     again = partial.run(_config(world), base=world, show_progress=False)
     assert again["rows"] == report["rows"] and all(entry["reused"] for entry in again["builds"].values())
@@ -144,3 +166,5 @@ def test_coverage_only_trains_nothing_and_gives_the_same_coverage(tmp_path: Path
     assert all(row["top1_all"] is None for row in report["rows"])
     assert not (tmp_path / "out" / "runs").exists() and (tmp_path / "out" / "report_coverage.md").exists()
     assert "coverage only" in (tmp_path / "out" / "report_coverage.md").read_text()
+    assert "Top-1 of each network" not in (tmp_path / "out" / "report_coverage.md").read_text()
+    assert "recognition" not in report and not (tmp_path / "out" / "recognition").exists()
