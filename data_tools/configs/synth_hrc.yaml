@@ -9,6 +9,9 @@ seed: 0
 subjects: 6
 left_handed: [3]
 repetitions: 5
+# One-hand actions are sometimes done with the other hand, as people do (each subject at its own
+# rate from this range), so the left-hand network sees gestures of the left hand too.
+other_hand_rate: [0.2, 0.5]
 camera:
   distance: [2.3, 2.7]
   height: [1.0, 1.4]
