@@ -460,19 +460,17 @@ def report_markdown(report: dict[str, Any], *, heading_level: int = 2) -> list[s
         )
     lines.append("")
     groups = list(report["methods"][rows[0]["method"]]["group_coverage"])
-    lines += ["Coverage of each network (evaluation sequences its group dataset holds), %:", "",
-              "| Method | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
-    for row in rows:
-        shares = report["methods"][row["method"]]["group_coverage"]
-        lines.append(f"| {row['method']} | " + " | ".join(percent_text(shares[g]) for g in groups) + " |")
-    lines.append("")
-    if any(value is not None for row in rows for value in report["methods"][row["method"]].get("group_top1", {}).values()):
-        lines += ["Top-1 of each network on the evaluation sequences its group dataset holds, %:", "",
-                  "| Method | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
+
+    def per_network(title: str, key: str) -> list[str]:
+        table = [title, "", "| Method | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
         for row in rows:
-            top1 = report["methods"][row["method"]]["group_top1"]
-            lines.append(f"| {row['method']} | " + " | ".join(percent_text(top1[g]) for g in groups) + " |")
-        lines.append("")
+            values = report["methods"][row["method"]][key]
+            table.append(f"| {row['method']} | " + " | ".join(percent_text(values[g]) for g in groups) + " |")
+        return table + [""]
+
+    lines += per_network("Coverage of each network (evaluation sequences its group dataset holds), %:", "group_coverage")
+    if any(value is not None for row in rows for value in report["methods"][row["method"]].get("group_top1", {}).values()):
+        lines += per_network("Top-1 of each network on the evaluation sequences its group dataset holds, %:", "group_top1")
     if "corrupt" in report:
         worst = sorted(report["corrupt"]["missing_percent_per_joint"].items(), key=lambda item: -item[1]["output"])[:5]
         text = ", ".join(f"{name} {rates['output']:.1f} % (pattern {rates['from']} {rates['patterns']:.1f} %)"
