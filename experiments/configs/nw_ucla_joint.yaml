@@ -5,7 +5,8 @@
 # keeps it general: the network is validated, and best.ckpt chosen, on the split's held-out tenth of the
 # training views (xview_val: val), never on the test view. No constant here was tuned on view 3.
 # No augmentation: the CTR-GCN family's ranges were tried on the joint stream, gained 2 of the 102
-# validation samples (within their noise) and underfit in 65 epochs (docs/results.md).
+# validation samples (within their noise) and underfit in 65 epochs; with 195 epochs they fit, and the
+# held-out top-1 stayed where it was (docs/results.md).
 # Input: data/nw_ucla.h5 (python -m data_tools.build data_tools/configs/nw_ucla.yaml), T = 52, kinect_v1.
 #   python -m experiments.pretrain experiments/configs/nw_ucla_joint.yaml --run-dir runs/nw_ucla_joint
 #   python -m experiments.evaluate runs/nw_ucla_joint/best.ckpt data/nw_ucla.h5 --split xview_val --subset test \
