@@ -555,26 +555,25 @@ def recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, ba
     data with the checkpoints, the preprocessing their group datasets record, a window as long as the
     body samples' median time span, and the searched weights (else the configured ones). None, with
     the reason in the note, when the networks lack checkpoints or their datasets a recorded preprocessing."""
-    from jaxshift.dataset import open_dataset
-
-    rules = []
+    # (combine kind, its networks, its config section, the report section whose search gives its weights)
+    rules: list[tuple[str, tuple[str, ...], Any, str]] = []
     if config.body_left_right is not None:
         rule = config.body_left_right
-        rules.append(("body_left_right", (rule.body, rule.left, rule.right)))
+        rules.append(("body_left_right", (rule.body, rule.left, rule.right), rule, "table_6_8_rule"))
     if config.body_hands is not None:
-        rules.append(("body_hands", (config.body_hands.body, config.body_hands.hands)))
+        rules.append(("body_hands", (config.body_hands.body, config.body_hands.hands), config.body_hands, "table_6_7"))
     if config.coverage_fusion is not None:
-        rules.append(("coverage", config.coverage_fusion.networks))
-    usable = [(kind, names) for kind, names in rules if all(config.networks[n].checkpoint for n in names)]
+        rules.append(("coverage", config.coverage_fusion.networks, config.coverage_fusion, "coverage_fusion"))
+    usable = [rule for rule in rules if all(config.networks[n].checkpoint for n in rule[1])]
     if not usable:
         return None, "no recognition.yaml: the fused networks come from scores files, not checkpoints"
-    names = list(dict.fromkeys(name for _, members in usable for name in members))
-    recorded, spans = {}, []
+    names = list(dict.fromkeys(name for _, members, _, _ in usable for name in members))
+    recorded, window = {}, {}
     for name in names:
         with open_dataset(base / config.networks[name].dataset) as dataset:
             recorded[name] = dataset.info.preprocess
             if name == usable[0][1][0]:
-                spans = [sample.frame_time[-1] - sample.frame_time[0] for sample in dataset]
+                window = median_span_window(dataset)
     lacking = [name for name, value in recorded.items() if value is None]
     if lacking:
         return None, (f"no recognition.yaml: the datasets of {lacking} record no preprocessing (rebuild them "
@@ -584,42 +583,57 @@ def recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, ba
     data: dict[str, Any] = {
         "networks": {name: str(base / config.networks[name].checkpoint) for name in names},
         "preprocess": recorded[names[0]],
-        "window": {"seconds": round(float(np.median(spans)), 3) if len(spans) and np.median(spans) > 0 else 1.0},
+        "window": window,
         "combine": usable[0][0],
     }
-    sections = {"body_left_right": "table_6_8_rule", "body_hands": "table_6_7", "coverage": "coverage_fusion"}
-    for kind, _ in usable:
-        spec = to_dict(config.coverage_fusion if kind == "coverage" else getattr(config, kind))
-        search = report.get(sections[kind], {}).get("search")
-        if search is not None and kind == "body_left_right":
-            spec["weights"] = search["best_weights"]
-        elif search is not None and kind == "coverage":
-            spec["weights"] = list(hand_rule.renormalised(tuple(search["best_weights"][n] for n in spec["networks"])))
-        elif search is not None:
-            spec["weights"] = list(hand_rule.renormalised(tuple(search["best_weights"][n] for n in (spec["body"], spec["hands"]))))
+    for kind, members, section, table in usable:
+        spec = to_dict(section)
+        search = report.get(table, {}).get("search")
+        if search is not None:
+            best = search["best_weights"]
+            spec["weights"] = best if kind == "body_left_right" else list(hand_rule.renormalised(tuple(best[n] for n in members)))
         data[kind] = spec
     return data, "weights searched on the reported samples" if config.search.enabled else "the configured weights"
 
 
 def write_recognition_config(config: FusionSearchConfig, report: dict[str, Any], *, base: Path = Path(".")) -> Path | None:
     """``out_dir/recognition.yaml`` for ``python -m experiments.recognize`` (see :func:`recognition_config`)."""
-    import yaml
-
-    from jaxshift.config import build
-    from jaxshift.stream import RecognitionConfig
-
     data, note = recognition_config(config, report, base=base)
     if data is None:
         print(note, file=sys.stderr)
         return None
     path = base / config.out_dir / "recognition.yaml"
-    build(RecognitionConfig, data, source=str(path))  # what recognize will load must load
-    header = (f"# Live recognition with this run's networks: python -m experiments.recognize {path} --stdin\n"
-              f"# Written by experiments.fusion_search ({note}); preprocess: as the group datasets record it;\n"
-              f"# window: the body samples' median time span. combine: the first rule whose networks have checkpoints\n"
-              f"# (body_left_right, body_hands, coverage); the others are kept to switch to.\n")
-    path.write_text(header + yaml.safe_dump(data, sort_keys=False))
+    save_recognition_config(path, data, (
+        f"With this run's networks, written by experiments.fusion_search ({note}); preprocess: as the group datasets record it;\n"
+        "window: the body samples' median time span. combine: the first rule whose networks have checkpoints\n"
+        "(body_left_right, body_hands, coverage); the others are kept to switch to."))
     print(f"wrote {path}", file=sys.stderr)
+    return path
+
+
+def median_span_window(dataset: Any) -> dict[str, float]:
+    """A live window (``RecognitionConfig.window``) as long as the median time span of the samples of
+    an open dataset; 1 s when they span no time."""
+    spans = [sample.frame_time[-1] - sample.frame_time[0] for sample in dataset]
+    median = float(np.median(spans)) if spans else 0.0
+    return {"seconds": round(median, 3) if median > 0 else 1.0}
+
+
+def save_recognition_config(path: Path, data: dict[str, Any], note: str) -> Path:
+    """Write ``data`` as a live recognition config at ``path`` (checked to load first), headed by the
+    command that runs it and ``note`` (lines, each written as a comment)."""
+    import yaml
+
+    from jaxshift.config import build
+    from jaxshift.files import atomic_write
+    from jaxshift.stream import RecognitionConfig
+
+    build(RecognitionConfig, data, source=str(path))  # what recognize will load must load
+    header = f"# Live recognition: python -m experiments.recognize {path} --stdin\n"
+    header += "".join(f"# {line}\n" for line in note.splitlines())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as partial_file:
+        partial_file.write_text(header + yaml.safe_dump(data, sort_keys=False))
     return path
 
 

@@ -43,7 +43,8 @@ import numpy as np
 from data_tools.build import BuildConfig, SourceConfig, build_datasets
 from data_tools.corrupt import CorruptConfig, corrupt, summary_path
 from data_tools.splits import SplitConfig, apply_split
-from experiments.fusion_search import BodyLeftRightConfig, SearchConfig, dataset_coverage, percent_text
+from experiments.fusion_search import (BodyLeftRightConfig, SearchConfig, dataset_coverage, median_span_window,
+                                       percent_text, save_recognition_config)
 from jaxshift import coverage_fusion, fusion, hand_rule
 from jaxshift.config import ConfigError, build, load_yaml, merge, parse_overrides, read_yaml, to_dict
 from jaxshift.skeleton import get_layout
@@ -279,12 +280,11 @@ def recognition_config(config: PartialConfig, base: Path, name: str, detail: dic
     if len(config.streams) != 1:
         return f"not written: live recognition feeds one network per group, this protocol trains {len(config.streams)} streams"
     with open_dataset(dataset_path(config, base, name, config.groups[0])) as dataset:
-        spans = [sample.frame_time[-1] - sample.frame_time[0] for sample in dataset]
-    median = float(np.median(spans)) if spans else 0.0
+        window = median_span_window(dataset)
     data: dict[str, Any] = {
         "networks": {group: str(checkpoints[group]) for group in config.groups},
         "preprocess": to_dict(method_preprocess(config, config.methods[owner(config, name)])),
-        "window": {"seconds": round(median, 3) if median > 0 else 1.0},
+        "window": window,
     }
     if detail["fusion"] == "coverage":
         data |= {"combine": "coverage", "coverage": {"networks": list(config.groups),
@@ -300,28 +300,18 @@ def write_recognition_configs(config: PartialConfig, base: Path, details: dict[s
                               networks: dict[str, dict[str, dict[str, Path]]]) -> dict[str, str]:
     """``out_dir/recognition/<method>.yaml`` for every method (:func:`recognition_config`);
     method -> the path written, or why none was."""
-    import yaml
-
-    from jaxshift.stream import RecognitionConfig
-
-    folder = _out(config, base) / "recognition"
     written: dict[str, str] = {}
+    stream = config.streams[0]
     for name, detail in details.items():
-        stream = config.streams[0]
         checkpoints = {group: networks[owner(config, name)][group][stream] for group in config.groups}
         data = recognition_config(config, base, name, detail, checkpoints)
         if isinstance(data, str):
             written[name] = data
             continue
-        path = folder / f"{name}.yaml"
-        build(RecognitionConfig, data, source=str(path))  # what recognize will load must load
-        folder.mkdir(parents=True, exist_ok=True)
-        header = (f"# Live recognition deciding as method '{name}' of {config.title!r} (experiments.partial):\n"
-                  f"#   python -m experiments.recognize {path} --stdin\n"
-                  "# preprocess: the method's; weights: the ones its report row used; window: the median time\n"
-                  "# span of its first group's samples.\n")
-        with atomic_write(path) as partial_file:
-            partial_file.write_text(header + yaml.safe_dump(data, sort_keys=False))
+        path = save_recognition_config(_out(config, base) / "recognition" / f"{name}.yaml", data, (
+            f"Deciding as method '{name}' of {config.title!r} (experiments.partial). preprocess: the\n"
+            "method's; weights: the ones its report row used; window: the median time span of its first\n"
+            "group's samples."))
         written[name] = str(path)
     return written
 

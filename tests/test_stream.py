@@ -240,11 +240,13 @@ def test_a_bone_network_with_a_validity_channel_is_fed_as_its_training_loader_fe
 
 def test_coverage_replay_of_partial_skeletons_decides_as_the_offline_coverage_fusion(shared_world: dict) -> None:
     # The same machinery live and offline: gap filling, partial frames and the coverage weighting.
+    from experiments.fusion_search import dataset_coverage
+
     tmp, checkpoints = shared_world["tmp"], shared_world["checkpoints"]
     groups, weights = ("body", "left_hand", "right_hand"), (0.5, 0.3, 0.2)
     frames = partial_recording()
     offline = offline_windows(tmp, "partial_", checkpoints, groups, frames, PARTIAL)
-    seen = [fusion_search_coverage(tmp / f"partial_{group}.h5") for group in groups]
+    seen = [dataset_coverage(tmp / f"partial_{group}.h5", None, None) for group in groups]
     ids = [f"w{k:02d}" for k in range(len(frames[2]))]
     cases = coverage_fusion.coverage_cases([offline[g] for g in groups], seen, sample_ids=ids, labels=np.zeros(len(ids)))
     fused = coverage_fusion.coverage_fuse(cases, weights)
@@ -267,12 +269,6 @@ def test_coverage_replay_of_partial_skeletons_decides_as_the_offline_coverage_fu
     assert decisions[0].label == "unknown" and decisions[0].case == "none_valid"
     assert "no network saw its joint group (body: " in decisions[0].reason
     assert decisions[20].to_dict()["coverage"] == {g: pytest.approx(decisions[20].coverage[g]) for g in groups}
-
-
-def fusion_search_coverage(path: Path) -> dict[str, float]:
-    from experiments.fusion_search import dataset_coverage
-
-    return dataset_coverage(path, None, None)
 
 
 def test_window_in_seconds_and_timestamps_must_increase(shared_world: dict) -> None:
