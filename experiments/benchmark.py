@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.side_by_side import machine_ticks
-from jaxshift import cost, inference, model, optim, realtime, steps, tuning
+from jaxshift import cost, inference, model, optim, realtime, scoring, steps, tuning
 from jaxshift.augment import AugmentConfig
 
 
@@ -233,14 +233,26 @@ def benchmark_network(case: Case, seed: int = 0) -> tuple[model.ModelConfig, dic
     return config, _trained_like(params, seed), state
 
 
-def eval_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], object], Callable]:
-    """``(call, lower)`` for ``case``: ``call()`` runs the jitted eval forward on a fixed batch, ``lower()``
-    lowers the same function for the same arguments. The benchmark times the call;
-    :mod:`experiments.profile_ops` traces it and reads the compiled HLO."""
+# How an eval forward is compiled: "scoring" as scoring.score_arrays runs a checkpoint on a dataset
+# (weights and plans as arguments), "live" as the live recognisers do (closed over: constants to XLA).
+EVAL_FORMS: tuple[str, ...] = ("scoring", "live")
+
+
+def eval_call(case: Case, batch_size: int, seed: int = 0, *, form: str = "scoring") -> tuple[Callable[[], object], Callable]:
+    """``(call, lower)`` for ``case``: ``call()`` runs the jitted eval forward on a fixed batch, compiled
+    in ``form`` (:data:`EVAL_FORMS`), ``lower()`` lowers the same function for the same arguments. The
+    benchmark times the call; :mod:`experiments.profile_ops` traces it and reads the compiled HLO."""
     config, params, state = benchmark_network(case, seed)
     x, _ = inputs(case, batch_size, seed)
-    forward = jax.jit(lambda params, state, x: inference.apply(config, params, state, x))
-    return (lambda: forward(params, state, x)), (lambda: forward.lower(params, state, x))
+    if form == "scoring":
+        step = scoring.softmax_step(config)
+        plans = inference.prepare_jit(config, params, frames=case.frames)
+        return (lambda: step(params, state, plans, x)), (lambda: step.lower(params, state, plans, x))
+    if form == "live":
+        bound = inference.bind(config, params, state, frames=case.frames)
+        forward = jax.jit(lambda x: jax.nn.softmax(bound(x).astype(jnp.float32), axis=-1))
+        return (lambda: forward(x)), (lambda: forward.lower(x))
+    raise ValueError(f"unknown eval form {form!r}; known: {', '.join(EVAL_FORMS)}")
 
 
 def train_call(case: Case, batch_size: int, seed: int = 0) -> tuple[Callable[[], object], Callable]:

@@ -58,7 +58,7 @@ from experiments.benchmark import (
     matmul_peak_gflops,
     train_call,
 )
-from jaxshift import nn, shift, steps, tuning
+from jaxshift import nn, scoring, shift, steps, tuning
 
 KINDS: tuple[str, ...] = ("matmul", "matmul (batched)", "reduction", "gather", "pad", "elementwise", "other")
 
@@ -188,15 +188,21 @@ def _identity_temporal_shift(x, xpos, ypos, *, stride=1, gradient="reference"):
     return x[..., ::stride]  # keeps the shapes: the strided shift halves the frames
 
 
+def _identity_planned_shift(x, plan):
+    frames_in, frames_out = plan.frame_matrix.shape[1:]
+    return x[..., ::frames_in // frames_out]
+
+
 def _identity_spatial_shift(x, perm):
     return x
 
 
-# part -> the module attributes the model calls for it, and their stand-ins. These are the paths of
-# the benchmark's calls; a prepared inference network's plans (inference.prepare) are not replaced.
+# part -> the module attributes the model calls for it, and their stand-ins: the training step's
+# shifts and the eval forward's planned ones (the plans are still built, outside the timed call).
 ABLATED_PARTS: dict[str, tuple[tuple[object, str, Callable], ...]] = {
     "batch norm": ((nn, "batch_norm", _identity_batch_norm),),
-    "temporal shift": ((shift, "temporal_shift", _identity_temporal_shift),),
+    "temporal shift": ((shift, "temporal_shift", _identity_temporal_shift),
+                       (shift, "apply_temporal_plan", _identity_planned_shift)),
     "spatial shift": ((shift, "spatial_shift", _identity_spatial_shift),),
 }
 ABLATION_VARIANTS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -211,8 +217,8 @@ ABLATION_VARIANTS: tuple[tuple[str, tuple[str, ...]], ...] = (
 @contextlib.contextmanager
 def replaced(parts: Sequence[str]) -> Iterator[None]:
     """Within the block, the model runs with ``parts`` (keys of :data:`ABLATED_PARTS`) replaced by
-    identities; a call must be traced (called once) inside it. The trainer's memoised step builder is
-    cleared on entry and exit, so that no step traced with stand-ins outlives the block."""
+    identities; a call must be traced (called once) inside it. The memoised step builders (training's,
+    scoring's) are cleared on entry and exit, so that no step traced with stand-ins outlives the block."""
     unknown = [part for part in parts if part not in ABLATED_PARTS]
     if unknown:
         raise ValueError(f"unknown parts {unknown}; known: {', '.join(ABLATED_PARTS)}")
@@ -221,12 +227,17 @@ def replaced(parts: Sequence[str]) -> Iterator[None]:
     try:
         for module, name, stand_in in swaps:
             setattr(module, name, stand_in)
-        steps.make_train_step.cache_clear()
+        _clear_step_caches()
         yield
     finally:
         for module, name, original in originals:
             setattr(module, name, original)
-        steps.make_train_step.cache_clear()
+        _clear_step_caches()
+
+
+def _clear_step_caches() -> None:
+    steps.make_train_step.cache_clear()
+    scoring.softmax_step.cache_clear()
 
 
 def ablate(case: Case, mode: str, batch_size: int, rounds: int) -> list[dict]:

@@ -11,8 +11,8 @@ time:
   torch worker loads the same file (:func:`experiments.torch_shiftgcn.from_state_dict`, strict) into
   a 2-tap and a 4-tap network;
 * every layout gets a fresh pair of workers; every variant is compiled/warmed, then timed in rounds
-  (each sample after one untimed call of its own), jaxshift, torch 2-tap, torch 4-tap,
-  jaxshift, ...; one sample is as many calls as fill ``min_sample_s`` (at least one);
+  (each sample after one untimed call of its own), jaxshift, [jaxshift live,] torch 2-tap,
+  torch 4-tap, jaxshift, ...; one sample is as many calls as fill ``min_sample_s`` (at least one);
 * each sample is gated on the machine being otherwise idle: from ``/proc/stat`` and
   ``/proc/<pid>/stat``, the CPU time that processes other than the timed worker and this parent
   used during it (the waiting worker included: it should sleep) plus the hypervisor's steal must stay
@@ -22,8 +22,10 @@ time:
 
 Train is the trainer's jitted step against :func:`experiments.torch_shiftgcn.train_step` (the
 original's recipe: nesterov SGD with per-name weight decay, the reference position rule), both at
-lr 0.01; eval is the jitted forward against ``eval()`` under ``torch.inference_mode()``. The
-matmul peak (2048^3 float32) is measured by both workers before and after the cases.
+lr 0.01; eval is the jitted forward in both of the benchmark's forms (``jaxshift``: as scoring runs
+it, ``jaxshift-live``: as the live recognisers compile it) against ``eval()`` under
+``torch.inference_mode()``. The matmul peak (2048^3 float32) is measured by both workers before and
+after the cases.
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-VARIANTS: tuple[str, ...] = ("jaxshift", "torch-2tap", "torch-4tap")
+# variant -> the benchmark's eval form (experiments.benchmark.EVAL_FORMS); train has one jax variant.
+JAX_EVAL_VARIANTS = {"jaxshift": "scoring", "jaxshift-live": "live"}
 TORCH_VARIANTS = {"torch-2tap": "2tap", "torch-4tap": "4tap"}
 # (mode, batch) of the comparison.
 MODES: tuple[tuple[str, int], ...] = (("train", 16), ("eval", 1), ("eval", 16))
@@ -192,8 +195,11 @@ class JaxSide:
         np.savez(folder / "state_dict.npz", **state_dict.to_original_state_dict(config, params, state))
         x, labels = benchmark.inputs(case, batch, seed)
         np.savez(folder / "inputs.npz", x=np.asarray(x), labels=np.asarray(labels))
-        make = benchmark.train_call if mode == "train" else benchmark.eval_call
-        self.calls = {"jaxshift": make(case, batch, seed)[0]}
+        if mode == "train":
+            self.calls = {"jaxshift": benchmark.train_call(case, batch, seed)[0]}
+        else:
+            self.calls = {variant: benchmark.eval_call(case, batch, seed, form=form)[0]
+                          for variant, form in JAX_EVAL_VARIANTS.items()}
 
     def run(self, variant: str) -> None:
         import jax
@@ -360,12 +366,20 @@ class Comparison:
     samples: dict[str, list[Sample]] = field(default_factory=dict)
     worker_pids: dict[str, int] = field(default_factory=dict)
 
+    @property
+    def variants(self) -> tuple[str, ...]:
+        return tuple(self.samples)
+
+    @property
+    def jax_variants(self) -> tuple[str, ...]:
+        return tuple(variant for variant in self.samples if variant not in TORCH_VARIANTS)
+
     def samples_per_s(self, variant: str) -> float:
         """Median over the samples of batch * calls / wall time."""
         return statistics.median(self.batch_size * s.calls / s.wall_s for s in self.samples[variant])
 
-    def ratio(self, variant: str) -> float:
-        return self.samples_per_s("jaxshift") / self.samples_per_s(variant)
+    def ratio(self, variant: str, ours: str = "jaxshift") -> float:
+        return self.samples_per_s(ours) / self.samples_per_s(variant)
 
     def busy(self, variant: str) -> int:
         return sum(1 for s in self.samples[variant] if s.idle is False)
@@ -399,7 +413,8 @@ def compare(cases: Sequence, modes: Sequence[tuple[str, int]], *, repeats: int, 
                         peaks[side].append(workers[side].request(op="peak")["gflops"])
                     progress(f"matmul peak (2048^3 float32, {threads} threads): jax {peaks['jax'][0]:.1f}, "
                              f"torch {peaks['torch'][0]:.1f} GFLOP/s")
-                owner = {"jaxshift": workers["jax"], **{variant: workers["torch"] for variant in TORCH_VARIANTS}}
+                owner = {**{variant: workers["jax"] for variant in JAX_EVAL_VARIANTS},
+                         **{variant: workers["torch"] for variant in TORCH_VARIANTS}}
                 pids = [os.getpid(), *(worker.pid for worker in workers.values())]
                 for mode, batch in modes:
                     results.append(_compare_one(case, mode, batch, owner, workers, pids, folder, repeats=repeats,
@@ -437,18 +452,18 @@ def _start_workers(threads: int, cpus: set[int]) -> dict[str, Worker]:
 def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: list[int], folder: str, *,
                  repeats: int, retries: int, threshold: float, min_sample_s: float, seed: int) -> Comparison:
     request = {"op": "prepare", "case": asdict(case), "mode": mode, "batch": batch, "seed": seed, "folder": folder}
-    workers["jax"].request(**request)  # writes the weights and inputs the torch worker reads
-    workers["torch"].request(**request)
+    # The jax worker writes the weights and inputs the torch worker reads.
+    variants = [*workers["jax"].request(**request)["variants"], *workers["torch"].request(**request)["variants"]]
     compile_s, calls = {}, {}
-    for variant in VARIANTS:
+    for variant in variants:
         first = owner[variant].request(op="run", variant=variant, calls=1)["wall_s"]
         settled = owner[variant].request(op="run", variant=variant, calls=1)["wall_s"]
         compile_s[variant], calls[variant] = first, _sample_calls(settled, min_sample_s)
     result = Comparison(case.name, case.num_joints, case.num_persons, case.frames, mode, batch, compile_s,
-                        {variant: [] for variant in VARIANTS}, {side: worker.pid for side, worker in workers.items()})
+                        {variant: [] for variant in variants}, {side: worker.pid for side, worker in workers.items()})
     read = lambda: snapshot(pids)  # noqa: E731
     for _ in range(repeats):
-        for variant in VARIANTS:
+        for variant in variants:
             worker = owner[variant]
 
             def run(worker=worker, variant=variant) -> tuple[float, float, int]:
@@ -469,7 +484,7 @@ def _compare_one(case, mode: str, batch: int, owner: dict, workers: dict, pids: 
 # ---------------------------------------------------------------------------------------------
 
 def _gate_text(result: Comparison) -> str:
-    samples = [s for variant in VARIANTS for s in result.samples[variant]]
+    samples = [s for variant in result.variants for s in result.samples[variant]]
     if any(s.idle is None for s in samples):
         return "unknown"
     busy = sum(1 for s in samples if s.idle is False)
@@ -477,10 +492,11 @@ def _gate_text(result: Comparison) -> str:
 
 
 def comparison_line(result: Comparison) -> str:
-    rates = ", ".join(f"{variant} {result.samples_per_s(variant):.1f}/s" for variant in VARIANTS)
-    ratios = ", ".join(f"{result.ratio(variant):.2f}x {variant}" for variant in TORCH_VARIANTS)
+    rates = ", ".join(f"{variant} {result.samples_per_s(variant):.1f}/s" for variant in result.variants)
+    ratios = "; ".join(f"{ours} = " + ", ".join(f"{result.ratio(variant, ours):.2f}x {variant}" for variant in TORCH_VARIANTS)
+                       for ours in result.jax_variants)
     return (f"{result.case:>10} V={result.num_joints:<3} M={result.num_persons} T={result.frames:<3} "
-            f"{result.mode:>5} b{result.batch_size:<3}: {rates}; jaxshift = {ratios} [{_gate_text(result)}]")
+            f"{result.mode:>5} b{result.batch_size:<3}: {rates}; {ratios} [{_gate_text(result)}]")
 
 
 def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Path) -> tuple[Path, Path]:
@@ -491,11 +507,11 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
         rows.append({
             "case": r.case, "num_joints": r.num_joints, "num_persons": r.num_persons, "frames": r.frames,
             "mode": r.mode, "batch_size": r.batch_size, "compile_s": r.compile_s,
-            "samples_per_s": {variant: r.samples_per_s(variant) for variant in VARIANTS},
-            "ratio": {f"jaxshift/{variant}": r.ratio(variant) for variant in TORCH_VARIANTS},
-            "busy_samples": {variant: r.busy(variant) for variant in VARIANTS},
+            "samples_per_s": {variant: r.samples_per_s(variant) for variant in r.variants},
+            "ratio": {f"{ours}/{variant}": r.ratio(variant, ours) for ours in r.jax_variants for variant in TORCH_VARIANTS},
+            "busy_samples": {variant: r.busy(variant) for variant in r.variants},
             "worker_pids": r.worker_pids,
-            "samples": {variant: [asdict(s) for s in r.samples[variant]] for variant in VARIANTS},
+            "samples": {variant: [asdict(s) for s in r.samples[variant]] for variant in r.variants},
         })
     json_path = out / "side_by_side.json"
     json_path.write_text(json.dumps({"environment": env, **facts, "results": rows}, indent=2) + "\n")
@@ -509,24 +525,29 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
         f"{' / '.join(f'{p:.0f}' for p in peaks['torch'])} GFLOP/s. Host memory: jax {facts['host_memory']['jax']}, "
         f"torch {facts['host_memory']['torch']}.",
         "",
-        "The same weights and inputs on both sides; calls interleaved (jaxshift, torch 2-tap, torch 4-tap, ...), "
-        f"{facts['repeats']} samples each, a sample at least {facts['min_sample_s']} s of calls. samples/s: the median "
-        "over the samples. A sample is busy when other processes (the waiting worker included) and steal used more "
-        f"than {facts['idle_ticks_allowed']} ticks + {100 * facts['idle_threshold']:.0f} % of the machine's CPU time "
-        f"during it; busy samples were retried up to {facts['retries']} times. gate: busy k/n counts the samples kept "
-        "busy; max other %: the most any kept sample saw.",
+        "The same weights and inputs on both sides; calls interleaved (jaxshift, [jaxshift live,] torch 2-tap, torch "
+        f"4-tap, ...), {facts['repeats']} samples each, a sample at least {facts['min_sample_s']} s of calls. samples/s: "
+        "the median over the samples. Eval runs jaxshift in two forms: as scoring a checkpoint runs it (weights as "
+        "arguments) and as the live recognisers compile it (weights closed over as constants); train has one. A "
+        "sample is busy when other processes (the waiting worker included) and steal used more than "
+        f"{facts['idle_ticks_allowed']} ticks + {100 * facts['idle_threshold']:.0f} % of the machine's CPU time during "
+        f"it; busy samples were retried up to {facts['retries']} times. gate: busy k/n counts the samples kept busy; "
+        "max other %: the most any kept sample saw.",
         "",
-        "| case | V | M | T | mode | batch | jaxshift /s | torch 2-tap /s | torch 4-tap /s | jaxshift / 2-tap | "
-        "jaxshift / 4-tap | gate | max other % |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | V | M | T | mode | batch | jaxshift /s | jaxshift live /s | torch 2-tap /s | torch 4-tap /s | "
+        "jaxshift / 2-tap | jaxshift / 4-tap | live / 2-tap | live / 4-tap | gate | max other % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        percents = [s.interference_percent for v in VARIANTS for s in r.samples[v] if s.interference_percent is not None]
+        percents = [s.interference_percent for v in r.variants for s in r.samples[v] if s.interference_percent is not None]
+        live = "jaxshift-live" in r.samples
+        rates = [f"{r.samples_per_s('jaxshift'):.1f}", f"{r.samples_per_s('jaxshift-live'):.1f}" if live else "-",
+                 *(f"{r.samples_per_s(v):.1f}" for v in TORCH_VARIANTS)]
+        ratios = [f"{r.ratio(v):.2f}x" for v in TORCH_VARIANTS]
+        ratios += [f"{r.ratio(v, 'jaxshift-live'):.2f}x" if live else "-" for v in TORCH_VARIANTS]
         lines.append(
             f"| {r.case} | {r.num_joints} | {r.num_persons} | {r.frames} | {r.mode} | {r.batch_size} | "
-            + " | ".join(f"{r.samples_per_s(v):.1f}" for v in VARIANTS) + " | "
-            + " | ".join(f"{r.ratio(v):.2f}x" for v in TORCH_VARIANTS)
-            + f" | {_gate_text(r)} | {f'{max(percents):.1f}' if percents else 'n/a'} |"
+            + " | ".join(rates + ratios) + f" | {_gate_text(r)} | {f'{max(percents):.1f}' if percents else 'n/a'} |"
         )
     md_path = out / "side_by_side.md"
     md_path.write_text("\n".join(lines) + "\n")

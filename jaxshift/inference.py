@@ -13,11 +13,15 @@ Training never goes through this module. Three preparations, none of which chang
 
     plans = prepare(config, params, frames=32)
     logits = apply(config, params, state, x, plans=plans)     # x: (N, M, 32, V, C)
+
+    forward = jax.jit(bind(config, params, state, frames=32))  # the same, weights as constants
+    logits = forward(x)
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+import functools
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -106,6 +110,29 @@ def apply(config: ModelConfig, params: Params, state: State, x: jax.Array, *,
     # Anchored on the input, so the 1 stays a runtime value even where params are compile-time constants.
     h = _blocks(config, params, state, h, model.block_specs(config.in_channels), plans, runtime_one(x))
     return model.classify(config, params, h)[1]
+
+
+def prepare_jit(config: ModelConfig, params: Params, *, frames: int) -> Plans:
+    """:func:`prepare` run as one compiled program (eagerly it dispatches hundreds of small ops), on
+    the device that holds ``params``."""
+    return _jitted_prepare(config, frames)(params)
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted_prepare(config: ModelConfig, frames: int):
+    return jax.jit(functools.partial(prepare, config, frames=frames))
+
+
+def bind(config: ModelConfig, params: Params, state: State, *, frames: int) -> Callable[[jax.Array], jax.Array]:
+    """``x: (N, M, frames, V, C) -> logits (N, K)``: :func:`apply` with ``params``, ``state`` and their
+    plans closed over. Jitted, XLA takes them as constants and folds what depends on them alone (the
+    eval batch norms' scales); the form the live paths compile (:mod:`jaxshift.stream`,
+    :mod:`jaxshift.realtime`). Each new set of weights is a new program to compile."""
+    plans = prepare_jit(config, params, frames=frames)
+
+    def forward(x: jax.Array) -> jax.Array:
+        return apply(config, params, state, x, plans=plans)
+    return forward
 
 
 def _check_split(blocks: int) -> None:

@@ -159,7 +159,7 @@ def _scores_key(member: str) -> str:
 def _prepared(network: Network, frames: int, device: Any) -> tuple[Any, Any, Any]:
     """(params, state, plans) of ``network`` on ``device``, the plans for ``frames``-frame windows."""
     params = jax.device_put(network.params, device)
-    plans = jax.jit(lambda p: inference.prepare(network.config, p, frames=frames))(params)
+    plans = inference.prepare_jit(network.config, params, frames=frames)
     return params, jax.device_put(network.state, device), plans
 
 

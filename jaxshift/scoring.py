@@ -1,9 +1,10 @@
 """Scoring trained networks: a checkpoint's softmax scores on a dataset, and whether it fits one.
 
 :mod:`jaxshift.evaluate` holds the scores and their metrics and imports no model; this module runs
-the model (:func:`jaxshift.inference.apply`, the same eval forward as training's validation) and
-holds the one check that a checkpoint fits what it is fed (:func:`fit_problems`), used by training
-(resume, fine-tuning), by scoring and by live recognition (:mod:`jaxshift.stream`).
+the model (:func:`jaxshift.inference.apply`, its temporal-shift plans prepared once per checkpoint:
+training's validation logits up to float rounding) and holds the one check that a checkpoint fits
+what it is fed (:func:`fit_problems`), used by training (resume, fine-tuning), by scoring and by live
+recognition (:mod:`jaxshift.stream`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxshift import checkpoint, inference
+from jaxshift import checkpoint, inference, model
 from jaxshift.data import load_subset
 from jaxshift.dataset import open_dataset
 from jaxshift.evaluate import Scores, ScoresError
@@ -26,11 +27,12 @@ from jaxshift.skeleton import INPUT_STREAMS
 
 
 @functools.lru_cache(maxsize=None)
-def _softmax_step(model_config: Any) -> Callable:
-    """Jitted ``(params, state, x: (B, M, T, V, C)) -> (B, K)`` softmax scores, one per model config
-    (hashable), so every batch and every dataset of that shape reuses one compiled function."""
-    def step(params: Any, state: Any, x: jax.Array) -> jax.Array:
-        logits = inference.apply(model_config, params, state, x)
+def softmax_step(model_config: Any) -> Callable:
+    """Jitted ``(params, state, plans, x: (B, M, T, V, C)) -> (B, K)`` softmax scores, ``plans`` from
+    :func:`jaxshift.inference.prepare_jit` for T frames; one per model config (hashable), so every
+    batch, checkpoint and dataset of that shape reuses one compiled function."""
+    def step(params: Any, state: Any, plans: inference.Plans, x: jax.Array) -> jax.Array:
+        logits = inference.apply(model_config, params, state, x, plans=plans)
         return jax.nn.softmax(logits.astype(jnp.float32), axis=-1)
 
     return jax.jit(step)
@@ -52,7 +54,10 @@ def score_arrays(
     one zero-padded, so one compiled function serves all batches; padding rows are dropped)."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    step = _softmax_step(model_config)
+    step = softmax_step(model_config)
+    model.check_input(model_config, x)  # before the plans, whose frames it checks with the model's message
+    # The temporal shifts' operands depend on the weights alone: built once, not once per batch.
+    plans = inference.prepare_jit(model_config, params, frames=x.shape[2])
     num_samples = len(x)
     rows = []
     for start in range(0, num_samples, batch_size):
@@ -60,7 +65,7 @@ def score_arrays(
         count = len(batch)
         if count < batch_size:
             batch = np.concatenate([batch, np.zeros((batch_size - count,) + batch.shape[1:], batch.dtype)])
-        rows.append(np.asarray(step(params, state, jnp.asarray(batch)))[:count])
+        rows.append(np.asarray(step(params, state, plans, jnp.asarray(batch)))[:count])
     scores = np.concatenate(rows) if rows else np.zeros((0, len(class_names)), np.float32)
     return Scores(sample_ids, labels, scores, tuple(class_names), name)
 

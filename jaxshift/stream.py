@@ -314,14 +314,11 @@ class _Scorer:
     parameters closed over (constants to XLA, as in :mod:`jaxshift.realtime`)."""
 
     def __init__(self, network: Network, frames: int, device: Any) -> None:
-        params = jax.device_put(network.params, device)
-        plans = jax.jit(lambda p: inference.prepare(network.config, p, frames=frames))(params)
-        state = jax.device_put(network.state, device)
-        config = network.config
+        forward = inference.bind(network.config, jax.device_put(network.params, device),
+                                 jax.device_put(network.state, device), frames=frames)
 
         def scores(x: jax.Array) -> jax.Array:
-            logits = inference.apply(config, params, state, x, plans=plans)
-            return jax.nn.softmax(logits[0].astype(jnp.float32))
+            return jax.nn.softmax(forward(x)[0].astype(jnp.float32))
 
         sharding = jax.sharding.SingleDeviceSharding(device)
         self._program = jax.jit(scores, in_shardings=sharding, out_shardings=sharding)

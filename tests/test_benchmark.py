@@ -8,9 +8,12 @@ import json
 import os
 import threading
 
+import jax
+import numpy as np
 import pytest
 
 from experiments import benchmark, side_by_side
+from jaxshift import inference
 from experiments.benchmark import Case
 
 TINY = Case("hand", 12, 1, 8, 18)
@@ -29,6 +32,18 @@ def test_measurements_and_report_round_trip(tmp_path) -> None:
     # Fractions are taken against the larger of the peaks measured before and after.
     assert rows[1]["fraction_of_matmul_peak"] == rows[1]["gflop_per_s"] / 200.0
     assert md_path.read_text().count("| hand | 12 | 1 | 8 |") == 2
+
+
+def test_both_eval_forms_give_the_scores_of_the_plain_forward() -> None:
+    config, params, state = benchmark.benchmark_network(TINY)
+    x, _ = benchmark.inputs(TINY, 2, 0)
+    plain = jax.nn.softmax(inference.apply(config, params, state, x), axis=-1)
+    for form in benchmark.EVAL_FORMS:
+        call, lower = benchmark.eval_call(TINY, 2, form=form)
+        np.testing.assert_allclose(np.asarray(call()), np.asarray(plain), rtol=1e-5, atol=1e-6, err_msg=form)
+        assert lower().out_info.shape == (2, TINY.num_classes)
+    with pytest.raises(ValueError, match="unknown eval form 'eager'; known: scoring, live"):
+        benchmark.eval_call(TINY, 2, form="eager")
 
 
 def test_without_torch_no_ratio_is_printed(tmp_path, monkeypatch, capsys) -> None:
@@ -203,31 +218,39 @@ def test_gated_sample_retries_while_busy_and_marks_what_stayed_busy() -> None:
     assert (sample.attempts, sample.idle, sample.interference_percent) == (1, None, None)  # nothing to read: unknown
 
 
-def _comparison(rates: dict[str, float], busy: dict[str, int]) -> side_by_side.Comparison:
+def _comparison(rates: dict[str, float], busy: dict[str, int], mode: str = "train") -> side_by_side.Comparison:
     samples = {}
     for variant, rate in rates.items():
         samples[variant] = [side_by_side.Sample(wall_s=2 * 16 / rate, cpu_s=1.0, calls=2, attempts=1,
                                                 idle=index >= busy.get(variant, 0), interference_percent=1.0 + index)
                             for index in range(3)]
-    return side_by_side.Comparison("ntu", 25, 2, 64, "train", 16, {v: 1.0 for v in rates}, samples)
+    return side_by_side.Comparison("ntu", 25, 2, 64, mode, 16, {v: 1.0 for v in rates}, samples)
 
 
 def test_side_by_side_report_has_both_sides_the_ratios_the_peak_and_the_gate(tmp_path) -> None:
     result = _comparison({"jaxshift": 6.0, "torch-2tap": 3.0, "torch-4tap": 2.0}, {"torch-4tap": 1})
     assert result.ratio("torch-2tap") == pytest.approx(2.0) and result.ratio("torch-4tap") == pytest.approx(3.0)
+    evaluated = _comparison({"jaxshift": 6.0, "jaxshift-live": 7.5, "torch-2tap": 3.0, "torch-4tap": 2.0}, {}, "eval")
+    assert evaluated.jax_variants == ("jaxshift", "jaxshift-live")
     facts = {"threads": 2, "cpus": [0, 1], "matmul_peak_gflops": {"jax": [107.0, 103.0], "torch": [99.0, 98.0]},
              "host_memory": {"jax": "huge pages", "torch": "huge pages"}, "repeats": 3, "retries": 3,
              "idle_threshold": 0.05, "idle_ticks_allowed": 2, "min_sample_s": 0.3}
     env = {**benchmark.environment(), "torch": "2.13.0"}
-    json_path, md_path = side_by_side.write_report([result], facts, env, tmp_path)
-    row = json.loads(json_path.read_text())["results"][0]
+    json_path, md_path = side_by_side.write_report([result, evaluated], facts, env, tmp_path)
+    row, evaluated_row = json.loads(json_path.read_text())["results"]
     assert row["samples_per_s"] == pytest.approx({"jaxshift": 6.0, "torch-2tap": 3.0, "torch-4tap": 2.0})
     assert row["ratio"] == pytest.approx({"jaxshift/torch-2tap": 2.0, "jaxshift/torch-4tap": 3.0})
     assert row["busy_samples"] == {"jaxshift": 0, "torch-2tap": 0, "torch-4tap": 1}
     assert len(row["samples"]["torch-4tap"]) == 3
+    assert evaluated_row["ratio"] == pytest.approx({"jaxshift/torch-2tap": 2.0, "jaxshift/torch-4tap": 3.0,
+                                                    "jaxshift-live/torch-2tap": 2.5, "jaxshift-live/torch-4tap": 3.75})
     text = md_path.read_text()
     assert "jax 107 / 103, torch 99 / 98 GFLOP/s" in text
-    assert text.splitlines()[-1] == "| ntu | 25 | 2 | 64 | train | 16 | 6.0 | 3.0 | 2.0 | 2.00x | 3.00x | busy 1/9 | 3.0 |"
+    # Train has no live form: its columns say so rather than repeating another figure.
+    assert text.splitlines()[-2:] == [
+        "| ntu | 25 | 2 | 64 | train | 16 | 6.0 | - | 3.0 | 2.0 | 2.00x | 3.00x | - | - | busy 1/9 | 3.0 |",
+        "| ntu | 25 | 2 | 64 | eval | 16 | 6.0 | 7.5 | 3.0 | 2.0 | 2.00x | 3.00x | 2.50x | 3.75x | idle | 3.0 |",
+    ]
 
 
 @pytest.mark.heavy
@@ -242,12 +265,12 @@ def test_side_by_side_workers_end_to_end() -> None:
     result, later = results
     assert later.frames == 4 and set(later.worker_pids) == {"jax", "torch"}
     assert not set(result.worker_pids.values()) & set(later.worker_pids.values())
-    assert set(result.samples) == set(side_by_side.VARIANTS)
+    assert result.variants == ("jaxshift", "jaxshift-live", "torch-2tap", "torch-4tap")
     assert all(len(samples) == 2 and samples[0].calls == 1 for samples in result.samples.values())
-    assert all(result.samples_per_s(variant) > 0 for variant in side_by_side.VARIANTS)
+    assert all(result.samples_per_s(variant) > 0 for variant in result.variants)
     assert facts["threads"] == 1 and len(facts["cpus"]) == 1
     assert all(len(peaks) == 2 for peaks in facts["matmul_peak_gflops"].values())
-    assert "jaxshift =" in lines[1] and "torch-4tap" in lines[1]
+    assert "jaxshift =" in lines[1] and "jaxshift-live =" in lines[1] and "torch-4tap" in lines[1]
 
 
 def test_the_stream_mode_replays_a_complete_wholebody_take_and_reports_its_tail(tmp_path) -> None:

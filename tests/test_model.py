@@ -267,6 +267,12 @@ def test_inference_gives_the_eval_logits_with_and_without_plans() -> None:
     # The same operations; XLA may fuse them differently when the plans are inputs (~1e-7 relative).
     planned = jax.jit(lambda p, plans, x: inference.apply(SMALL, p, state, x, plans=plans))(params, plans, x)
     np.testing.assert_allclose(np.asarray(planned), plain, rtol=1e-5, atol=1e-6)
+    # Weights closed over are constants to XLA, which folds the eval batch norms: rounding only.
+    bound = jax.jit(inference.bind(SMALL, params, state, frames=8))(x)
+    np.testing.assert_allclose(np.asarray(bound), plain, rtol=1e-5, atol=1e-6)
+    jitted_plans = inference.prepare_jit(SMALL, params, frames=8)
+    np.testing.assert_allclose(np.asarray(jitted_plans["l5"]["shift_out"].frame_matrix),
+                               np.asarray(plans["l5"]["shift_out"].frame_matrix), rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="prepare the model again"):
         inference.apply(SMALL, params, state, x[:, :, :4], plans=plans)
     with pytest.raises(ValueError, match="multiple of 4, got 6"):

@@ -103,12 +103,14 @@ def test_replaced_parts_take_effect_and_are_restored() -> None:
     full, _ = eval_call(case, 2)
     logits = np.asarray(full())
     originals = (nn.batch_norm, shift.temporal_shift, shift.spatial_shift)
+    planned = shift.apply_temporal_plan
     for part in profile_ops.ABLATED_PARTS:
         with profile_ops.replaced([part]):
             ablated, _ = eval_call(case, 2)
             assert not np.allclose(np.asarray(ablated()), logits), part
             assert steps.make_train_step.cache_info().currsize == 0
     assert (nn.batch_norm, shift.temporal_shift, shift.spatial_shift) == originals
+    assert shift.apply_temporal_plan is planned
     restored, _ = eval_call(case, 2)
     np.testing.assert_array_equal(np.asarray(restored()), logits)
     with pytest.raises(RuntimeError, match="inside"):
