@@ -63,6 +63,8 @@ class MethodConfig:
     """One way of handling missing joints.
 
     gaps / partial: added to the base preprocessing (:class:`jaxshift.preprocess.PreprocessConfig`).
+    min_complete_frames: replaces the base's when set (e.g. 1 for a method that should decide a
+    sequence from any frame it can normalise, where the thesis's discard rule asks for 3).
     validity_channel / missing_joints: the training options (``data.validity_channel``,
     ``augment.missing_joints``). fusion: ``rule`` or ``coverage`` (see the module text).
     networks_from: use that method's datasets and networks (e.g. the generalised fusion of the
@@ -75,12 +77,16 @@ class MethodConfig:
     missing_joints: float = 0.0
     fusion: Literal["rule", "coverage"] = "rule"
     networks_from: str | None = None
+    min_complete_frames: int | None = None
 
     def __post_init__(self) -> None:
         if self.networks_from is not None and (self.gaps != GapConfig() or self.partial or self.validity_channel
-                                               or self.missing_joints):
-            raise ValueError("networks_from reuses another method's networks: leave gaps, partial, validity_channel "
-                             "and missing_joints unset")
+                                               or self.missing_joints or self.min_complete_frames is not None):
+            raise ValueError("networks_from reuses another method's networks: leave gaps, partial, validity_channel, "
+                             "missing_joints and min_complete_frames unset")
+        if self.min_complete_frames is not None and self.min_complete_frames < 1:
+            raise ValueError(f"min_complete_frames must be >= 1 (or unset: the base preprocessing's), "
+                             f"got {self.min_complete_frames}")
         if not 0.0 <= self.missing_joints <= 1.0:
             raise ValueError(f"missing_joints must be a share in [0, 1], got {self.missing_joints}")
 
@@ -158,7 +164,8 @@ def run_dir(config: PartialConfig, base: Path, method: str, group: str, stream: 
 
 
 def method_preprocess(config: PartialConfig, method: MethodConfig) -> PreprocessConfig:
-    return replace(config.preprocess, gaps=method.gaps, partial=method.partial)
+    frames = config.preprocess.min_complete_frames if method.min_complete_frames is None else method.min_complete_frames
+    return replace(config.preprocess, gaps=method.gaps, partial=method.partial, min_complete_frames=frames)
 
 
 def build_method(config: PartialConfig, base: Path, name: str, *, show_progress: bool) -> dict[str, Any]:

@@ -133,6 +133,17 @@ def test_bad_configs_name_the_field(world: Path) -> None:
         _config(world, methods={"discard": {}, "x": {"networks_from": "discard", "partial": True}})
     with pytest.raises(ConfigError, match="combine 'single'"):
         _config(world, groups=["body", "left_hand"])
+    with pytest.raises(ConfigError, match="min_complete_frames must be >= 1"):
+        _config(world, methods={"discard": {}, "x": {"partial": True, "min_complete_frames": 0}})
+    with pytest.raises(ConfigError, match="networks_from"):
+        _config(world, methods={"discard": {}, "x": {"networks_from": "discard", "min_complete_frames": 1}})
+
+
+def test_a_method_may_ask_for_fewer_usable_frames_than_the_base(world: Path) -> None:
+    config = _config(world, methods={"discard": {}, "any_frame": {"partial": True, "min_complete_frames": 1}})
+    discard, any_frame = (partial.method_preprocess(config, config.methods[name]) for name in ("discard", "any_frame"))
+    assert (discard.min_complete_frames, any_frame.min_complete_frames) == (3, 1)
+    assert any_frame.partial and any_frame.num_frames == discard.num_frames == 8
 
 
 def test_shipped_configs_load() -> None:

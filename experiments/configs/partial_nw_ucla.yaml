@@ -46,6 +46,7 @@ methods:
     partial: true
     validity_channel: true
     missing_joints: 0.5
+    min_complete_frames: 1      # decide from any frame the body frame can be taken in (one test recording has 1 frame)
 baseline: discard
 search: {enabled: true, step: 0.01, secondary_k: 3}
 out_dir: results/partial_nw_ucla
