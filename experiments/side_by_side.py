@@ -381,6 +381,15 @@ class Comparison:
     def ratio(self, variant: str, ours: str = "jaxshift") -> float:
         return self.samples_per_s(ours) / self.samples_per_s(variant)
 
+    def round_ratios(self, variant: str, ours: str = "jaxshift") -> list[float]:
+        """The ratio within each round: its two samples ran seconds apart, so a host that speeds up or
+        slows down between rounds moves both alike and their spread shows how far the ratio holds."""
+        return [(o.calls / o.wall_s) / (t.calls / t.wall_s) for o, t in zip(self.samples[ours], self.samples[variant])]
+
+    def ratio_text(self, variant: str, ours: str = "jaxshift") -> str:
+        rounds = self.round_ratios(variant, ours)
+        return f"{self.ratio(variant, ours):.2f}x ({min(rounds):.2f}-{max(rounds):.2f})"
+
     def busy(self, variant: str) -> int:
         return sum(1 for s in self.samples[variant] if s.idle is False)
 
@@ -509,6 +518,8 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
             "mode": r.mode, "batch_size": r.batch_size, "compile_s": r.compile_s,
             "samples_per_s": {variant: r.samples_per_s(variant) for variant in r.variants},
             "ratio": {f"{ours}/{variant}": r.ratio(variant, ours) for ours in r.jax_variants for variant in TORCH_VARIANTS},
+            "round_ratios": {f"{ours}/{variant}": r.round_ratios(variant, ours)
+                             for ours in r.jax_variants for variant in TORCH_VARIANTS},
             "busy_samples": {variant: r.busy(variant) for variant in r.variants},
             "worker_pids": r.worker_pids,
             "samples": {variant: [asdict(s) for s in r.samples[variant]] for variant in r.variants},
@@ -527,7 +538,8 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
         "",
         "The same weights and inputs on both sides; calls interleaved (jaxshift, [jaxshift live,] torch 2-tap, torch "
         f"4-tap, ...), {facts['repeats']} samples each, a sample at least {facts['min_sample_s']} s of calls. samples/s: "
-        "the median over the samples. Eval runs jaxshift in two forms: as scoring a checkpoint runs it (weights as "
+        "the median over the samples; a ratio divides the medians, and in brackets are the lowest and highest "
+        "ratio within one round (the two samples next to each other in time). Eval runs jaxshift in two forms: as scoring a checkpoint runs it (weights as "
         "arguments) and as the live recognisers compile it (weights closed over as constants); train has one. A "
         "sample is busy when other processes (the waiting worker included) and steal used more than "
         f"{facts['idle_ticks_allowed']} ticks + {100 * facts['idle_threshold']:.0f} % of the machine's CPU time during "
@@ -543,8 +555,8 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
         live = "jaxshift-live" in r.samples
         rates = [f"{r.samples_per_s('jaxshift'):.1f}", f"{r.samples_per_s('jaxshift-live'):.1f}" if live else "-",
                  *(f"{r.samples_per_s(v):.1f}" for v in TORCH_VARIANTS)]
-        ratios = [f"{r.ratio(v):.2f}x" for v in TORCH_VARIANTS]
-        ratios += [f"{r.ratio(v, 'jaxshift-live'):.2f}x" if live else "-" for v in TORCH_VARIANTS]
+        ratios = [r.ratio_text(v) for v in TORCH_VARIANTS]
+        ratios += [r.ratio_text(v, "jaxshift-live") if live else "-" for v in TORCH_VARIANTS]
         lines.append(
             f"| {r.case} | {r.num_joints} | {r.num_persons} | {r.frames} | {r.mode} | {r.batch_size} | "
             + " | ".join(rates + ratios) + f" | {_gate_text(r)} | {f'{max(percents):.1f}' if percents else 'n/a'} |"

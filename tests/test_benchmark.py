@@ -248,9 +248,23 @@ def test_side_by_side_report_has_both_sides_the_ratios_the_peak_and_the_gate(tmp
     assert "jax 107 / 103, torch 99 / 98 GFLOP/s" in text
     # Train has no live form: its columns say so rather than repeating another figure.
     assert text.splitlines()[-2:] == [
-        "| ntu | 25 | 2 | 64 | train | 16 | 6.0 | - | 3.0 | 2.0 | 2.00x | 3.00x | - | - | busy 1/9 | 3.0 |",
-        "| ntu | 25 | 2 | 64 | eval | 16 | 6.0 | 7.5 | 3.0 | 2.0 | 2.00x | 3.00x | 2.50x | 3.75x | idle | 3.0 |",
+        "| ntu | 25 | 2 | 64 | train | 16 | 6.0 | - | 3.0 | 2.0 | 2.00x (2.00-2.00) | 3.00x (3.00-3.00) | - | - "
+        "| busy 1/9 | 3.0 |",
+        "| ntu | 25 | 2 | 64 | eval | 16 | 6.0 | 7.5 | 3.0 | 2.0 | 2.00x (2.00-2.00) | 3.00x (3.00-3.00) "
+        "| 2.50x (2.50-2.50) | 3.75x (3.75-3.75) | idle | 3.0 |",
     ]
+
+
+def test_round_ratios_pair_the_samples_of_one_round() -> None:
+    # The host slows down over the first two rounds, both sides alike, so their ratio stays 2; in the
+    # third only jaxshift is slow, which the medians' ratio hides and the range shows.
+    result = _comparison({"jaxshift": 6.0, "torch-2tap": 3.0, "torch-4tap": 2.0}, {})
+    for variant, rates in (("jaxshift", (8.0, 6.0, 2.0)), ("torch-2tap", (4.0, 3.0, 2.0))):
+        result.samples[variant] = [side_by_side.Sample(wall_s=2 * 16 / rate, cpu_s=1.0, calls=2, attempts=1, idle=True,
+                                                       interference_percent=0.0) for rate in rates]
+    assert result.round_ratios("torch-2tap") == pytest.approx([2.0, 2.0, 1.0])
+    assert result.ratio("torch-2tap") == pytest.approx(2.0)
+    assert result.ratio_text("torch-2tap") == "2.00x (1.00-2.00)"
 
 
 @pytest.mark.heavy
