@@ -178,11 +178,11 @@ def _group_stage(networks: Mapping[str, Network], names: Sequence[str], frames: 
                  after: Sequence[str] = ()) -> _Stage:
     """The full networks ``names`` in one program on ``device``: their windows -> their scores; it
     also takes the outputs ``after`` names, unused, to start only once they exist."""
-    members = [(networks[name].config, *_prepared(networks[name], frames, device)) for name in names]
+    forwards = [inference.bind(networks[name].config, jax.device_put(networks[name].params, device),
+                               jax.device_put(networks[name].state, device), frames=frames) for name in names]
 
     def scores(*arguments: jax.Array) -> tuple[jax.Array, ...]:
-        return tuple(_softmax(inference.apply(config, params, state, x, plans=plans))
-                     for (config, params, state, plans), x in zip(members, arguments))
+        return tuple(_softmax(forward(x)) for forward, x in zip(forwards, arguments))
 
     return _stage("+".join(names), device, scores, [*names, *after], [_scores_key(name) for name in names])
 
