@@ -538,7 +538,7 @@ def write_report(results: Sequence[Comparison], facts: dict, env: dict, out: Pat
         "",
         "The same weights and inputs on both sides; calls interleaved (jaxshift, [jaxshift live,] torch 2-tap, torch "
         f"4-tap, ...), {facts['repeats']} samples each, a sample at least {facts['min_sample_s']} s of calls. samples/s: "
-        "the median over the samples; a ratio divides the medians, and in brackets are the lowest and highest "
+        "the median over the samples; a ratio divides the medians, and in parentheses are the lowest and highest "
         "ratio within one round (the two samples next to each other in time). Eval runs jaxshift in two forms: as scoring a checkpoint runs it (weights as "
         "arguments) and as the live recognisers compile it (weights closed over as constants); train has one. A "
         "sample is busy when other processes (the waiting worker included) and steal used more than "
