@@ -29,7 +29,7 @@ splits:
   xview_val: {kind: cross_view, train_cameras: [1, 2], val_fraction: 0.1, val_seed: 0}
 train_subset: train
 eval_subset: test
-preprocess:                     # nw_ucla.yaml's
+preprocess:                     # nw_ucla.yaml's, with the thesis's 3-frame rule for the discard baseline
   num_frames: 52
   min_complete_frames: 3
   normalize: body_frame
@@ -46,7 +46,7 @@ methods:
     partial: true
     validity_channel: true
     missing_joints: 0.5
-    min_complete_frames: 1      # decide from any frame the body frame can be taken in (one test recording has 1 frame)
+    min_complete_frames: 1      # any usable frame, as nw_ucla.yaml (one test recording has a single frame)
 baseline: discard
 search: {enabled: true, step: 0.01, secondary_k: 3}
 out_dir: results/partial_nw_ucla
