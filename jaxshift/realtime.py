@@ -156,11 +156,15 @@ def _scores_key(member: str) -> str:
     return f"scores:{member}"
 
 
+def _on_device(network: Network, device: Any) -> tuple[Any, Any]:
+    """(params, state) of ``network`` on ``device``."""
+    return jax.device_put(network.params, device), jax.device_put(network.state, device)
+
+
 def _prepared(network: Network, frames: int, device: Any) -> tuple[Any, Any, Any]:
     """(params, state, plans) of ``network`` on ``device``, the plans for ``frames``-frame windows."""
-    params = jax.device_put(network.params, device)
-    plans = inference.prepare_jit(network.config, params, frames=frames)
-    return params, jax.device_put(network.state, device), plans
+    params, state = _on_device(network, device)
+    return params, state, inference.prepare_jit(network.config, params, frames=frames)
 
 
 def _softmax(logits: jax.Array) -> jax.Array:
@@ -178,8 +182,8 @@ def _group_stage(networks: Mapping[str, Network], names: Sequence[str], frames: 
                  after: Sequence[str] = ()) -> _Stage:
     """The full networks ``names`` in one program on ``device``: their windows -> their scores; it
     also takes the outputs ``after`` names, unused, to start only once they exist."""
-    forwards = [inference.bind(networks[name].config, jax.device_put(networks[name].params, device),
-                               jax.device_put(networks[name].state, device), frames=frames) for name in names]
+    forwards = [inference.bind(networks[name].config, *_on_device(networks[name], device), frames=frames)
+                for name in names]
 
     def scores(*arguments: jax.Array) -> tuple[jax.Array, ...]:
         return tuple(_softmax(forward(x)) for forward, x in zip(forwards, arguments))
