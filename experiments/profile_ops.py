@@ -24,7 +24,8 @@ can exceed the call's wall time; shares are of the sum. Writes ``profile.json`` 
 
 ``--ablate`` also times the same call with parts of the network replaced by identities: batch norm,
 the temporal shift, the spatial shift, and all three (what is left is the 1x1 convolutions, ReLUs,
-residual adds, pooling, loss and SGD). The variants compute wrong results; their times bound what
+residual adds, pooling, loss and SGD); and with the temporal shift's joint pass left out (xpos taken
+as 0, as the 2-tap PyTorch shift does), which shows what the exact 4-tap shift costs over it. The variants compute wrong results; their times bound what
 removing a part, or making it free, could save, and the fraction of the peak the call would then
 reach with the full model's FLOPs. The calls are interleaved round by round, so that a drifting host
 affects every variant alike.
@@ -43,10 +44,12 @@ import tempfile
 import time
 from collections import defaultdict
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 import jax
+import jax.numpy as jnp
 
 from experiments.benchmark import (
     DEFAULT_CASES,
@@ -197,6 +200,40 @@ def _identity_spatial_shift(x, perm):
     return x
 
 
+# The frame pass alone: the temporal shift with xpos taken as 0, which is what the 2-tap PyTorch shift
+# of experiments.torch_shiftgcn computes. Built from shift's own passes so that it costs what they cost.
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _frames_only(x, xpos, ypos, stride: int, gradient: str):
+    matrix, _ = shift._frame_matrices(shift._effective_ypos(ypos, stride), x.shape[3], stride, x.dtype)
+    return shift._frame_shift(x, matrix)
+
+
+def _frames_only_fwd(x, xpos, ypos, stride, gradient):
+    matrix, difference = shift._frame_matrices(shift._effective_ypos(ypos, stride), x.shape[3], stride, x.dtype)
+    return shift._frame_shift(x, matrix), (x, matrix, difference, xpos, ypos)
+
+
+def _frames_only_bwd(stride, gradient, saved, grad):
+    x, matrix, difference, xpos, ypos = saved
+    grad_x, raw = shift._frame_shift_backward(grad, x, matrix, difference)
+    if gradient == "autodiff":
+        return grad_x, jnp.zeros_like(xpos), raw.astype(ypos.dtype)
+    raw = raw / x.shape[2]
+    step = jnp.where(raw == 0, shift.REFERENCE_ZERO_STEP, shift.REFERENCE_STEP * jnp.sign(raw))
+    return grad_x, jnp.zeros_like(xpos), step.astype(ypos.dtype)
+
+
+_frames_only.defvjp(_frames_only_fwd, _frames_only_bwd)
+
+
+def _frames_only_temporal_shift(x, xpos, ypos, *, stride=1, gradient="reference"):
+    return _frames_only(x, xpos, ypos, stride, gradient)
+
+
+def _frames_only_planned_shift(x, plan):
+    return shift._frame_shift(x, plan.frame_matrix)
+
+
 # part -> the module attributes the model calls for it, and their stand-ins: the training step's
 # shifts and the eval forward's planned ones (the plans are still built, outside the timed call).
 ABLATED_PARTS: dict[str, tuple[tuple[object, str, Callable], ...]] = {
@@ -204,11 +241,15 @@ ABLATED_PARTS: dict[str, tuple[tuple[object, str, Callable], ...]] = {
     "temporal shift": ((shift, "temporal_shift", _identity_temporal_shift),
                        (shift, "apply_temporal_plan", _identity_planned_shift)),
     "spatial shift": ((shift, "spatial_shift", _identity_spatial_shift),),
+    # Not an identity: the temporal shift without its joint pass (exact where xpos is 0).
+    "joint pass": ((shift, "temporal_shift", _frames_only_temporal_shift),
+                   (shift, "apply_temporal_plan", _frames_only_planned_shift)),
 }
 ABLATION_VARIANTS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("full model", ()),
     ("without batch norm", ("batch norm",)),
     ("without temporal shift", ("temporal shift",)),
+    ("without the temporal shift's joint pass", ("joint pass",)),
     ("without spatial shift", ("spatial shift",)),
     ("1x1 convolutions only", ("batch norm", "temporal shift", "spatial shift")),
 )

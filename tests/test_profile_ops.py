@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -104,7 +106,8 @@ def test_replaced_parts_take_effect_and_are_restored() -> None:
     logits = np.asarray(full())
     originals = (nn.batch_norm, shift.temporal_shift, shift.spatial_shift)
     planned = shift.apply_temporal_plan
-    for part in profile_ops.ABLATED_PARTS:
+    # The joint pass's stand-in differs only where xpos is not ~0 (its own test below).
+    for part in [part for part in profile_ops.ABLATED_PARTS if part != "joint pass"]:
         with profile_ops.replaced([part]):
             ablated, _ = eval_call(case, 2)
             assert not np.allclose(np.asarray(ablated()), logits), part
@@ -120,6 +123,38 @@ def test_replaced_parts_take_effect_and_are_restored() -> None:
     with pytest.raises(ValueError, match="unknown parts \\['dropout'\\]"):
         with profile_ops.replaced(["dropout"]):
             pass
+
+
+@pytest.mark.parametrize("gradient", ["reference", "autodiff"])
+def test_frames_only_stand_in_is_the_shift_at_xpos_zero_and_ignores_xpos(gradient) -> None:
+    key_x, key_y, key_g = jax.random.split(jax.random.key(3), 3)
+    x = jax.random.normal(key_x, (4, 5, 2, 8))
+    ypos = jax.random.uniform(key_y, (4,), minval=-3, maxval=3)
+    cotangent = jax.random.normal(key_g, (4, 5, 2, 4))
+
+    def value_and_grads(xpos):
+        def loss(x, xpos, ypos):
+            return jnp.sum(shift.temporal_shift(x, xpos, ypos, stride=2, gradient=gradient) * cotangent)
+        return jax.value_and_grad(loss, argnums=(0, 1, 2))(x, xpos, ypos)
+
+    zero, moved = jnp.zeros(4), jnp.full((4,), 0.5)
+    exact_at_zero, exact_moved = value_and_grads(zero), value_and_grads(moved)
+    with profile_ops.replaced(["joint pass"]):
+        frames_only = value_and_grads(moved)
+    (value, (grad_x, grad_xpos, grad_ypos)) = frames_only
+    (want_value, (want_x, _, want_ypos)) = exact_at_zero
+    for got, want in ((value, want_value), (grad_x, want_x), (grad_ypos, want_ypos)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(grad_xpos), 0.0)  # xpos does not reach its output
+    assert not np.allclose(float(frames_only[0]), float(exact_moved[0]))
+    assert shift.temporal_shift.__name__ == "temporal_shift"  # restored
+
+    plan_at_zero = shift.temporal_plan(zero, ypos, num_joints=5, frames=8, stride=2)
+    plan_moved = shift.temporal_plan(moved, ypos, num_joints=5, frames=8, stride=2)
+    with profile_ops.replaced(["joint pass"]):
+        planned = shift.apply_temporal_plan(x, plan_moved)
+    np.testing.assert_allclose(np.asarray(planned), np.asarray(shift.apply_temporal_plan(x, plan_at_zero)),
+                               rtol=1e-6, atol=1e-6)
 
 
 def test_ablation_report_has_every_variant(tmp_path) -> None:
