@@ -280,7 +280,7 @@ def recognition_config(config: PartialConfig, base: Path, name: str, detail: dic
 
     checkpoints: group -> best.ckpt. The window spans the median time of the first group's samples."""
     wholebody = get_layout("wholebody")
-    known = ["wholebody", *sorted(wholebody.groups)]
+    known = list(wholebody.groups)  # wholebody itself is one of them
     foreign = [group for group in config.groups if group not in known]
     if foreign:
         return f"not written: live recognition takes wholebody frames, and {foreign} are not its groups ({known})"

@@ -146,6 +146,13 @@ def test_a_method_may_ask_for_fewer_usable_frames_than_the_base(world: Path) -> 
     assert any_frame.partial and any_frame.num_frames == discard.num_frames == 8
 
 
+def test_no_recognition_config_for_groups_live_frames_do_not_carry() -> None:
+    config = partial.load_config(Path(__file__).resolve().parents[1] / "experiments" / "configs" / "partial_nw_ucla.yaml")
+    why = partial.recognition_config(config, Path("."), "discard", {}, {})
+    assert why == ("not written: live recognition takes wholebody frames, and ['kinect_v1'] are not its groups "
+                   "(['wholebody', 'body', 'hands', 'left_hand', 'right_hand'])")
+
+
 def test_shipped_configs_load() -> None:
     for name in ("partial_hrc.yaml", "partial_nw_ucla.yaml"):
         config = partial.load_config(Path(__file__).resolve().parents[1] / "experiments" / "configs" / name)
