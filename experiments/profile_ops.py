@@ -25,9 +25,9 @@ can exceed the call's wall time; shares are of the sum. Writes ``profile.json`` 
 ``--ablate`` also times the same call with parts of the network replaced by identities: batch norm,
 the temporal shift, the spatial shift, and all three (what is left is the 1x1 convolutions, ReLUs,
 residual adds, pooling, loss and SGD); and with the temporal shift's joint pass left out (xpos taken
-as 0, as the 2-tap PyTorch shift does), which shows what the exact 4-tap shift costs over it. The variants compute wrong results; their times bound what
-removing a part, or making it free, could save, and the fraction of the peak the call would then
-reach with the full model's FLOPs. The calls are interleaved round by round, so that a drifting host
+as 0, as the 2-tap PyTorch shift does), which shows what the exact 4-tap shift costs over it. The
+variants compute wrong results; their times bound what removing a part, or making it free, could
+save, and the fraction of the peak the call would then reach with the full model's FLOPs. The calls are interleaved round by round, so that a drifting host
 affects every variant alike.
 """
 
@@ -202,25 +202,20 @@ def _identity_spatial_shift(x, perm):
 
 # The frame pass alone: the temporal shift with xpos taken as 0, which is what the 2-tap PyTorch shift
 # of experiments.torch_shiftgcn computes. Built from shift's own passes so that it costs what they cost.
-@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def _frames_only(x, xpos, ypos, stride: int, gradient: str):
-    matrix, _ = shift._frame_matrices(shift._effective_ypos(ypos, stride), x.shape[3], stride, x.dtype)
-    return shift._frame_shift(x, matrix)
-
-
 def _frames_only_fwd(x, xpos, ypos, stride, gradient):
     matrix, difference = shift._frame_matrices(shift._effective_ypos(ypos, stride), x.shape[3], stride, x.dtype)
     return shift._frame_shift(x, matrix), (x, matrix, difference, xpos, ypos)
 
 
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _frames_only(x, xpos, ypos, stride: int, gradient: str):
+    return _frames_only_fwd(x, xpos, ypos, stride, gradient)[0]
+
+
 def _frames_only_bwd(stride, gradient, saved, grad):
     x, matrix, difference, xpos, ypos = saved
-    grad_x, raw = shift._frame_shift_backward(grad, x, matrix, difference)
-    if gradient == "autodiff":
-        return grad_x, jnp.zeros_like(xpos), raw.astype(ypos.dtype)
-    raw = raw / x.shape[2]
-    step = jnp.where(raw == 0, shift.REFERENCE_ZERO_STEP, shift.REFERENCE_STEP * jnp.sign(raw))
-    return grad_x, jnp.zeros_like(xpos), step.astype(ypos.dtype)
+    grad_x, raw_y = shift._frame_shift_backward(grad, x, matrix, difference)
+    return grad_x, jnp.zeros_like(xpos), shift._ypos_gradient(raw_y, x.shape[2], ypos, gradient)
 
 
 _frames_only.defvjp(_frames_only_fwd, _frames_only_bwd)

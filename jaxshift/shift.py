@@ -346,19 +346,25 @@ def _temporal_shift_fwd(x, xpos, ypos, stride, gradient):
     return out, (residuals, xpos, ypos)
 
 
+def _ypos_gradient(raw_y: jax.Array, batch: int, ypos: jax.Array, gradient: str) -> jax.Array:
+    """ypos's gradient under rule ``gradient`` from its true gradient ``raw_y`` (summed over the batch)."""
+    raw_y = raw_y.astype(ypos.dtype)
+    if gradient == "autodiff":
+        return raw_y
+    # Reference rule (the CUDA extension): raw = batch mean of the true gradient; only its sign
+    # survives, with a tiny positive step where the channel's gradient is exactly zero.
+    raw_y = raw_y / batch
+    grad_ypos = jnp.where(raw_y == 0, jnp.asarray(REFERENCE_ZERO_STEP, ypos.dtype), REFERENCE_STEP * jnp.sign(raw_y))
+    return grad_ypos.astype(ypos.dtype)
+
+
 def _temporal_shift_bwd(stride, gradient, saved, grad):
     (x, joints, matrix, difference), xpos, ypos = saved
     autodiff = gradient == "autodiff"
     grad_joints, raw_y = _frame_shift_backward(grad, joints, matrix, difference)
     grad_x, raw_x = _joint_shift_backward(x, xpos, grad_joints, with_position=autodiff)
-    raw_y = raw_y.astype(ypos.dtype)
-    if autodiff:
-        return grad_x, raw_x.astype(xpos.dtype), raw_y
-    # Reference rule (the CUDA extension): raw = batch mean of the true gradient; only its sign
-    # survives, with a tiny positive step where the channel's gradient is exactly zero.
-    raw_y = raw_y / x.shape[2]
-    grad_ypos = jnp.where(raw_y == 0, jnp.asarray(REFERENCE_ZERO_STEP, ypos.dtype), REFERENCE_STEP * jnp.sign(raw_y))
-    return grad_x, jnp.zeros_like(xpos), grad_ypos.astype(ypos.dtype)
+    grad_xpos = raw_x.astype(xpos.dtype) if autodiff else jnp.zeros_like(xpos)
+    return grad_x, grad_xpos, _ypos_gradient(raw_y, x.shape[2], ypos, gradient)
 
 
 _temporal_shift.defvjp(_temporal_shift_fwd, _temporal_shift_bwd)
